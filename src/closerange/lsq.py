@@ -1,0 +1,323 @@
+"""The one least-squares engine: adjustment with condition equations.
+
+Every step of Lu Jue's chain is one instance of it (eqs. 3-6, 9-12, 18):
+observations with diagonal weights ``p``, unknowns ``x``, linearised
+observation equations ``v = A dx - l`` (``l`` = observed - computed) and
+condition equations among the unknowns ``C dx + W = 0``. Each iteration
+solves the bordered normal equations
+
+    [[A^T P A, C^T], [C, 0]] [dx; k] = [A^T P l; -W]
+
+and adds ``dx`` to ``x`` (Gauss-Newton). After the last step the model is
+linearised once more, so residuals and statistics belong to the final
+estimate:
+
+* residuals ``v = -l`` (computed - observed), ``vtpv = v^T P v``;
+* redundancy ``r = n - u + c`` (``n`` counts observations of non-zero weight);
+* ``sigma0 = sqrt(vtpv / r)`` (NaN when ``r = 0``);
+* the cofactor matrix of the unknowns under the conditions, the ``u x u``
+  upper-left block of the inverse bordered matrix; ``cov = sigma0^2 Q``.
+
+The unknowns are equilibrated (``D = diag(N)^-1/2``, condition rows to unit
+norm) before solving. A singular bordered system raises
+:class:`~closerange.exceptions.DatumDefectError` naming the unknowns in its
+null space. Non-convergence is not an error: ``converged`` is False,
+``termination`` says why, ``last_correction`` gives the last ``|dx|``.
+
+Batches: every array may carry leading batch dimensions ``(...)``; all
+problems of a batch iterate together and each stops on its own test (a
+converged problem is frozen). Observations with zero weight do not count,
+so problems of unequal size can be padded.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from .exceptions import DatumDefectError, InputError
+
+__all__ = ["Options", "Model", "Adjustment", "adjust", "redundancy_sigma0"]
+
+
+@dataclass(frozen=True)
+class Options:
+    """How to iterate.
+
+    max_iterations : int
+        Gauss-Newton steps at most.
+    step_tolerance : float
+        Converged when ``|dx| <= step_tolerance * (|x| + step_tolerance)``
+        (Euclidean norms, in the unknowns' own units).
+    """
+
+    max_iterations: int = 30
+    step_tolerance: float = 1e-10
+
+    def __post_init__(self):
+        if not (isinstance(self.max_iterations, (int, np.integer)) and self.max_iterations >= 1):
+            raise InputError(f"max_iterations must be a positive integer, got {self.max_iterations!r}")
+        if not (np.isfinite(self.step_tolerance) and self.step_tolerance > 0):
+            raise InputError(f"step_tolerance must be a positive number, got {self.step_tolerance!r}")
+
+
+class Model(Protocol):
+    """What a photogrammetric step gives the engine.
+
+    ``title`` names the step for reports; ``names`` the ``u`` unknowns.
+    ``linearize(x)`` returns ``(l, A, p)``: misclosures ``l = observed -
+    computed`` ``(..., n)``, the Jacobian ``A = d computed / d x``
+    ``(..., n, u)`` and weights ``p`` ``(..., n)`` (or None for unit weights).
+    ``conditions(x)`` returns ``(W, C)``, ``(..., c)`` and ``(..., c, u)``,
+    or None when there are none.
+    """
+
+    title: str
+    names: tuple
+
+    def linearize(self, x): ...
+
+    def conditions(self, x): ...
+
+
+@dataclass
+class Adjustment:
+    """Result of :func:`adjust`. Arrays carry the batch dimensions of ``x``.
+
+    Fields: ``x`` estimates; ``residuals`` v (computed - observed) and
+    ``weights`` p; ``vtpv``; ``n_observations``, ``n_unknowns``,
+    ``n_conditions``, ``redundancy``; ``sigma0`` (a posteriori, in the unit
+    of ``sqrt(p) v``); ``cofactor`` Q; ``iterations``; ``converged``;
+    ``termination`` (text); ``last_correction`` (|dx| of the last step).
+    """
+
+    title: str
+    names: tuple
+    x: np.ndarray
+    residuals: np.ndarray
+    weights: np.ndarray
+    vtpv: np.ndarray
+    n_observations: np.ndarray
+    n_unknowns: int
+    n_conditions: int
+    redundancy: np.ndarray
+    sigma0: np.ndarray
+    cofactor: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    termination: np.ndarray
+    last_correction: np.ndarray
+    options: Options = field(default_factory=Options)
+
+    @property
+    def cov(self):
+        """A posteriori covariance ``sigma0^2 Q`` of the unknowns."""
+        return np.asarray(self.sigma0)[..., None, None] ** 2 * self.cofactor
+
+    def statistics(self):
+        """The figures of :meth:`summary` as a JSON-serialisable dict."""
+        one = np.ndim(self.vtpv) == 0
+        pick = (lambda a: a.item()) if one else (lambda a: np.asarray(a).tolist())
+        return {
+            "title": self.title,
+            "problems": int(np.size(self.vtpv)),
+            "observations": pick(np.asarray(self.n_observations)),
+            "unknowns": self.n_unknowns,
+            "conditions": self.n_conditions,
+            "redundancy": pick(np.asarray(self.redundancy)),
+            "vtpv": pick(np.asarray(self.vtpv)),
+            "sigma0": pick(np.asarray(self.sigma0)),
+            "iterations": pick(np.asarray(self.iterations)),
+            "converged": pick(np.asarray(self.converged)),
+            "termination": pick(np.asarray(self.termination, dtype=object)),
+            "last_correction": pick(np.asarray(self.last_correction)),
+            "max_iterations": self.options.max_iterations,
+            "step_tolerance": self.options.step_tolerance,
+        }
+
+    def summary(self):
+        """A short report: sizes, cost, iterations and why it stopped."""
+        s = self.statistics()
+        lines = [f"{s['title']}", ""]
+        if s["problems"] == 1:
+            lines += [
+                f"  {'observations':<24}{s['observations']:>10d}",
+                f"  {'unknowns':<24}{s['unknowns']:>10d}",
+                f"  {'conditions':<24}{s['conditions']:>10d}",
+                f"  {'redundancy n - u + c':<24}{s['redundancy']:>10d}",
+                f"  {'v^T P v':<24}{s['vtpv']:>10.4g}",
+                f"  {'sigma0 = sqrt(vTPv / r)':<24}{s['sigma0']:>10.4g}",
+                f"  {'iterations':<24}{s['iterations']:>10d}",
+                f"  termination: {s['termination']}",
+            ]
+        else:
+            conv = np.asarray(s["converged"])
+            it = np.asarray(s["iterations"])
+            s0 = np.asarray(s["sigma0"], dtype=float)
+            lines += [
+                f"  {'problems':<24}{s['problems']:>10d}",
+                f"  {'unknowns / conditions':<24}{s['unknowns']:>6d} / {s['conditions']}",
+                f"  {'converged':<24}{int(conv.sum()):>10d}",
+                f"  {'iterations (max)':<24}{int(it.max()):>10d}",
+                f"  {'sigma0 (median)':<24}{np.nanmedian(s0) if np.isfinite(s0).any() else np.nan:>10.4g}",
+            ]
+        return "\n".join(lines)
+
+
+def redundancy_sigma0(vtpv, n_observations, n_unknowns, n_conditions):
+    """Redundancy ``r = n - u + c`` and ``sigma0 = sqrt(vtpv / r)`` (NaN at r <= 0)."""
+    r = np.asarray(n_observations) - n_unknowns + n_conditions
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sigma0 = np.where(r > 0, np.sqrt(np.asarray(vtpv) / np.maximum(r, 1)), np.nan)
+    return r, sigma0
+
+
+def adjust(model, x0, options=Options()):
+    """Iterate the adjustment with conditions from ``x0`` (shape ``(..., u)``).
+
+    See the module docstring for the model, the statistics and batching.
+
+    Raises
+    ------
+    DatumDefectError
+        If the bordered normal equations are singular; the message names the
+        unknowns (and, in a batch, the problem) at fault.
+
+    Examples
+    --------
+    A straight line ``y = a + b t`` through three points, with the condition
+    ``a + b = 1`` (the line passes through (1, 1)):
+
+    >>> class Line:
+    ...     title, names = "line", ("a", "b")
+    ...     t, y = np.array([0., 1., 2.]), np.array([0.1, 0.9, 2.1])
+    ...     def linearize(self, x):
+    ...         A = np.stack([np.ones(3), self.t], -1)
+    ...         return self.y - A @ x, A, None
+    ...     def conditions(self, x):
+    ...         return np.array([x[0] + x[1] - 1.0]), np.array([[1.0, 1.0]])
+    >>> res = adjust(Line(), np.zeros(2))
+    >>> res.x.round(6).tolist(), int(res.redundancy)
+    ([-0.033333, 1.033333], 2)
+    """
+    x = np.array(x0, dtype=float)
+    u = x.shape[-1]
+    batch = x.shape[:-1]
+    iterations = np.zeros(batch, dtype=int)
+    converged = np.zeros(batch, dtype=bool)
+    last = np.full(batch, np.nan)
+    tol = options.step_tolerance
+    for it in range(options.max_iterations + 1):
+        l, A, p, W, C = _linearize(model, x)
+        if it == options.max_iterations or converged.all():
+            break
+        dx = _solve(model, A, p, l, W, C)[0]
+        finite = np.isfinite(dx).all(axis=-1)
+        dx = np.where((converged | ~finite)[..., None], 0.0, dx)
+        x = x + dx
+        step = np.linalg.norm(dx, axis=-1)
+        active = ~converged & finite
+        last = np.where(active, step, last)
+        iterations = iterations + active
+        converged = converged | (active & (step <= tol * (np.linalg.norm(x, axis=-1) + tol)))
+        if not np.isfinite(x).all():
+            break
+    _, Q = _solve(model, A, p, l, W, C, inverse=True)
+    w = np.ones_like(l) if p is None else np.broadcast_to(p, l.shape)
+    v = -l
+    vtpv = np.einsum("...n,...n,...n->...", v, w, v)
+    n = np.count_nonzero(w > 0, axis=-1)
+    c = 0 if C is None else C.shape[-2]
+    r, sigma0 = redundancy_sigma0(vtpv, n, u, c)
+    termination = np.where(
+        converged,
+        np.char.add(np.char.add("converged: |dx| = ", _fmt(last)), f" <= {tol:g} (|x| + {tol:g})"),
+        np.char.add(f"not converged after {options.max_iterations} iterations: last |dx| = ", _fmt(last)),
+    )
+    return Adjustment(
+        title=model.title, names=tuple(model.names), x=x, residuals=v, weights=w, vtpv=vtpv,
+        n_observations=n, n_unknowns=u, n_conditions=c, redundancy=r, sigma0=sigma0,
+        cofactor=Q, iterations=iterations, converged=converged,
+        termination=termination if batch else termination[()], last_correction=last, options=options,
+    )
+
+
+def _fmt(a):
+    return np.vectorize(lambda v: f"{v:.2g}", otypes=[str])(np.asarray(a, dtype=float))
+
+
+def _linearize(model, x):
+    l, A, p = model.linearize(x)
+    cond = model.conditions(x)
+    W, C = (None, None) if cond is None else cond
+    return l, A, p, W, C
+
+
+def _solve(model, A, p, l, W, C, inverse=False):
+    """One bordered solve, equilibrated; returns (dx, Q or None)."""
+    Ap = A if p is None else A * p[..., None]
+    N = np.einsum("...ni,...nj->...ij", Ap, A)
+    g = np.einsum("...ni,...n->...i", Ap, l)
+    u = N.shape[-1]
+    d = np.sqrt(np.abs(np.diagonal(N, axis1=-2, axis2=-1)))
+    d = 1.0 / np.where(d > 0, d, 1.0)
+    if C is None:
+        M = N * d[..., :, None] * d[..., None, :]
+        rhs = g * d
+        s = d
+    else:
+        Cd = C * d[..., None, :]
+        e = np.linalg.norm(Cd, axis=-1)
+        e = 1.0 / np.where(e > 0, e, 1.0)
+        Cd = Cd * e[..., :, None]
+        c = C.shape[-2]
+        M = np.zeros(N.shape[:-2] + (u + c, u + c))
+        M[..., :u, :u] = N * d[..., :, None] * d[..., None, :]
+        M[..., :u, u:] = np.swapaxes(Cd, -1, -2)
+        M[..., u:, :u] = Cd
+        rhs = np.concatenate([g * d, -W * e], axis=-1)
+        s = np.concatenate([d, e], axis=-1)
+    try:
+        if inverse:
+            Minv = np.linalg.inv(M)
+            sol = np.einsum("...ij,...j->...i", Minv, rhs)
+        else:
+            sol = np.linalg.solve(M, rhs[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        _raise_defect(model, M, u)
+    if not np.isfinite(sol).all():
+        _raise_defect(model, M, u)
+    dx = (sol * s)[..., :u]
+    if not inverse:
+        return dx, None
+    # reciprocal condition number in the 1-norm, for near-singular systems
+    rcond = 1.0 / (np.abs(M).sum(axis=-2).max(axis=-1) * np.abs(Minv).sum(axis=-2).max(axis=-1))
+    if np.any(rcond < 1e3 * np.finfo(float).eps):
+        _raise_defect(model, M, u)
+    Q = Minv[..., :u, :u] * d[..., :, None] * d[..., None, :]
+    return dx, Q
+
+
+def _raise_defect(model, M, u):
+    """Name the unknowns spanning the (numerical) null space of M."""
+    batch = M.shape[:-2]
+    Mf = M.reshape((-1,) + M.shape[-2:])
+    bad = None
+    for b in range(Mf.shape[0]):  # only on the error path
+        if not np.isfinite(Mf[b]).all():
+            bad = (b, None)
+            break
+        U, sv, Vt = np.linalg.svd(Mf[b])
+        if sv[-1] <= 1e3 * np.finfo(float).eps * sv[0]:
+            bad = (b, Vt[-1, :u])
+            break
+    where = "" if not batch or bad is None else f" in problem {np.unravel_index(bad[0], batch)}"
+    if bad is None or bad[1] is None:
+        raise DatumDefectError(f"{model.title}: the normal equations are singular or not finite{where}")
+    vec = np.abs(bad[1])
+    names = [model.names[i] for i in np.flatnonzero(vec > 0.1 * vec.max())]
+    raise DatumDefectError(
+        f"{model.title}: the normal equations are singular{where}; "
+        f"not determined: {', '.join(names)}"
+    )

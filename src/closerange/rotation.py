@@ -1,0 +1,216 @@
+"""Rotation matrices and the two angle conventions of DESIGN.md.
+
+A rotation matrix ``R = [[a1, a2, a3], [b1, b2, b3], [c1, c2, c3]]`` maps
+image-space vectors to object space (Lu Jue, eq. 2). closerange stores and
+estimates the nine elements; angles are only a view of them:
+
+``"phi-omega-kappa"`` (primary axis Y, Lu Jue's Table 1)
+    ``R = Rphi(phi) @ Romega(omega) @ Rkappa(kappa)`` with
+    ``Rphi = [[c, 0, -s], [0, 1, 0], [s, 0, c]]``,
+    ``Romega = [[1, 0, 0], [0, c, -s], [0, s, c]]``,
+    ``Rkappa = [[c, -s, 0], [s, c, 0], [0, 0, 1]]``.
+``"omega-phi-kappa"`` (primary axis X; ASPRS, PhotoModeler, Metashape)
+    ``R = Romega(omega) @ Rphi'(phi) @ Rkappa(kappa)``,
+    ``Rphi' = [[c, 0, s], [0, 1, 0], [-s, 0, c]]``.
+
+Angles come back with the middle angle in [-90, 90] degrees and the others in
+(-180, 180]. The first two angles are read off the matrix, then kappa from
+the remaining rotation ``M = R_2^T R_1^T R``, which keeps matrix -> angles ->
+matrix exact to 1e-15 right up to gimbal lock. At gimbal lock (middle angle
++-90 degrees, ``cos < 1e-12``) only the sum or difference of the outer angles
+is defined: the first angle is set to 0 and kappa takes the whole rotation.
+
+All functions accept one item or a stack: angles broadcast, matrices are
+``(..., 3, 3)``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .exceptions import InputError
+
+__all__ = ["from_angles", "to_angles", "orthonormalize", "angles_jacobian", "CONVENTIONS"]
+
+
+def _rphi(a):
+    c, s, z, o = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
+    return np.stack([c, z, -s, z, o, z, s, z, c], -1).reshape(a.shape + (3, 3))
+
+
+def _rphi_prime(a):
+    return np.swapaxes(_rphi(a), -1, -2)
+
+
+def _romega(a):
+    c, s, z, o = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
+    return np.stack([o, z, z, z, c, -s, z, s, c], -1).reshape(a.shape + (3, 3))
+
+
+def _rkappa(a):
+    c, s, z, o = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
+    return np.stack([c, -s, z, s, c, z, z, z, o], -1).reshape(a.shape + (3, 3))
+
+
+def _phi_omega(R):
+    # R = Rphi Romega Rkappa: b3 = -sin(omega), a3 = -sin(phi) cos(omega), c3 = cos(phi) cos(omega)
+    omega = np.arctan2(-R[..., 1, 2], np.hypot(R[..., 1, 0], R[..., 1, 1]))
+    lock = np.hypot(R[..., 0, 2], R[..., 2, 2]) < 1e-12
+    phi = np.where(lock, 0.0, np.arctan2(-R[..., 0, 2], R[..., 2, 2]))
+    first = _rphi(phi) @ _romega(omega)
+    return phi, omega, first
+
+
+def _omega_phi(R):
+    # R = Romega Rphi' Rkappa: a3 = sin(phi), b3 = -sin(omega) cos(phi), c3 = cos(omega) cos(phi)
+    phi = np.arctan2(R[..., 0, 2], np.hypot(R[..., 0, 0], R[..., 0, 1]))
+    lock = np.hypot(R[..., 1, 2], R[..., 2, 2]) < 1e-12
+    omega = np.where(lock, 0.0, np.arctan2(-R[..., 1, 2], R[..., 2, 2]))
+    first = _romega(omega) @ _rphi_prime(phi)
+    return phi, omega, first
+
+
+# convention -> (matrix from (phi, omega, kappa), (phi, omega, R1 R2) from a matrix)
+CONVENTIONS = {
+    "phi-omega-kappa": (lambda p, o, k: _rphi(p) @ _romega(o) @ _rkappa(k), _phi_omega),
+    "omega-phi-kappa": (lambda p, o, k: _romega(o) @ _rphi_prime(p) @ _rkappa(k), _omega_phi),
+}
+
+
+def _convention(name):
+    try:
+        return CONVENTIONS[name]
+    except KeyError:
+        raise InputError(f"unknown angle convention {name!r}; use one of {sorted(CONVENTIONS)}") from None
+
+
+def from_angles(phi, omega, kappa, convention="phi-omega-kappa", degrees=False):
+    """Rotation matrix (image -> object) from three angles.
+
+    Parameters
+    ----------
+    phi, omega, kappa : float or array_like
+        Angles in radians (degrees with ``degrees=True``); they broadcast.
+    convention : {"phi-omega-kappa", "omega-phi-kappa"}
+        See the module docstring.
+
+    Returns
+    -------
+    R : ndarray, shape (..., 3, 3)
+
+    Examples
+    --------
+    >>> R = from_angles(-30, 0, 0, degrees=True)
+    >>> np.round(R @ [0, 0, -1], 3)  # viewing direction of Lu Jue's image 1
+    array([-0.5  ,  0.   , -0.866])
+    """
+    matrix, _ = _convention(convention)
+    angles = np.stack(np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (phi, omega, kappa))), axis=-1)
+    if not np.all(np.isfinite(angles)):
+        raise InputError("angles must be finite numbers")
+    if degrees:
+        angles = np.radians(angles)
+    return matrix(angles[..., 0], angles[..., 1], angles[..., 2])
+
+
+def to_angles(R, convention="phi-omega-kappa", degrees=False):
+    """Angles ``(phi, omega, kappa)`` of rotation matrices.
+
+    Parameters
+    ----------
+    R : array_like, shape (..., 3, 3)
+        Rotation matrices (image -> object); they must be orthonormal with
+        determinant +1 to 1e-6, else :class:`InputError`.
+    convention : {"phi-omega-kappa", "omega-phi-kappa"}
+
+    Returns
+    -------
+    angles : ndarray, shape (..., 3)
+        ``(phi, omega, kappa)`` in radians (degrees with ``degrees=True``).
+
+    Examples
+    --------
+    >>> to_angles(from_angles(-30, 0, -20, degrees=True), degrees=True).round(9)
+    array([-30.,   0., -20.])
+    """
+    _, first_two = _convention(convention)
+    R = _check_rotation(R, "R")
+    phi, omega, first = first_two(R)
+    M = np.swapaxes(first, -1, -2) @ R  # = Rkappa(kappa)
+    kappa = np.arctan2(M[..., 1, 0], M[..., 0, 0])
+    angles = np.stack([phi, omega, kappa], axis=-1)
+    angles = np.where(angles <= -np.pi, angles + 2 * np.pi, angles)  # (-pi, pi]
+    return np.degrees(angles) if degrees else angles
+
+
+def orthonormalize(M):
+    """Nearest rotation matrix (Frobenius norm) to each ``(3, 3)`` matrix.
+
+    The orthogonal polar factor ``U V^T`` of the SVD, with the sign of the
+    last singular vector flipped where needed so that ``det = +1``.
+
+    Examples
+    --------
+    >>> R = orthonormalize(np.eye(3) + 1e-3)
+    >>> bool(np.allclose(R @ R.T, np.eye(3)))
+    True
+    """
+    M = np.asarray(M, dtype=float)
+    U, _, Vt = np.linalg.svd(M)
+    d = np.sign(np.linalg.det(U @ Vt))
+    d = np.where(d == 0, 1.0, d)
+    U = U * np.concatenate([np.ones(d.shape + (2,)), d[..., None]], axis=-1)[..., None, :]
+    return U @ Vt
+
+
+def angles_jacobian(R, convention="phi-omega-kappa"):
+    """Derivative of the angles ``(phi, omega, kappa)`` with respect to the nine
+    elements ``a1 ... c3`` of ``R`` (row-major), shape (..., 3, 9).
+
+    Valid for changes tangent to the rotations (``dR = [dtheta]_x R``), which
+    is where a covariance of the nine elements under the orthogonality
+    conditions lives: ``cov_angles = J cov_R J^T`` (radians). The small
+    object-frame rotation is ``dtheta = vee(dR R^T)``; the angle rates
+    ``dtheta = K d(phi, omega, kappa)`` have, for ``R = R1 R2 R3``, the columns
+    axis1, ``R1`` axis2, ``R1 R2`` axis3 (in the order of the factors).
+    Singular at gimbal lock.
+
+    Examples
+    --------
+    >>> R = from_angles(0.1, 0.2, 0.3)
+    >>> dR = from_angles(0.1, 0.2, 0.3 + 1e-7) - R
+    >>> (angles_jacobian(R) @ dR.ravel() / 1e-7).round(5).tolist()
+    [0.0, 0.0, 1.0]
+    """
+    _, first_two = _convention(convention)
+    R = _check_rotation(R, "R")
+    phi, omega, _ = first_two(R)
+    ex, ey, ez = np.eye(3)
+    if convention == "phi-omega-kappa":  # R1 = Rphi (axis -y), R2 = Romega (axis x)
+        R1 = _rphi(phi)
+        d_phi, d_omega = np.broadcast_to(-ey, R.shape[:-1]), R1 @ ex
+        R12 = R1 @ _romega(omega)
+    else:  # R1 = Romega (axis x), R2 = Rphi' (axis y)
+        R1 = _romega(omega)
+        d_phi, d_omega = R1 @ ey, np.broadcast_to(ex, R.shape[:-1])
+        R12 = R1 @ _rphi_prime(phi)
+    K = np.stack([d_phi, d_omega, R12 @ ez], axis=-1)  # columns: d theta / d (phi, omega, kappa)
+    # T: vee(dR R^T) as a linear map of the nine elements of dR
+    T = np.zeros(R.shape[:-2] + (3, 3, 3))
+    for row, (i, j) in enumerate(((2, 1), (0, 2), (1, 0))):
+        # 0.5 * ((dR R^T)[i, j] - (dR R^T)[j, i]), (dR R^T)[i, j] = dR[i, :] . R[j, :]
+        T[..., row, i, :] += 0.5 * R[..., j, :]
+        T[..., row, j, :] -= 0.5 * R[..., i, :]
+    T = T.reshape(R.shape[:-2] + (3, 9))
+    return np.linalg.solve(K, T)
+
+
+def _check_rotation(R, name, tol=1e-6):
+    R = np.asarray(R, dtype=float)
+    if R.shape[-2:] != (3, 3):
+        raise InputError(f"{name} must have shape (..., 3, 3), got {R.shape}")
+    if not np.all(np.isfinite(R)):
+        raise InputError(f"{name} contains NaN or infinite values")
+    err = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1))
+    if np.any(err > tol) or np.any(np.linalg.det(R) < 0):
+        raise InputError(f"{name} is not a rotation matrix (R^T R != I or det R < 0)")
+    return R
