@@ -191,7 +191,7 @@ def adjust(model, x0, options=Options()):
 
     >>> class Line:
     ...     title, names = "line", ("a", "b")
-    ...     t, y = np.array([0., 1., 2.]), np.array([0.1, 0.9, 2.1])
+    ...     t, y = np.array([0., 1., 2.]), np.array([0.1, 0.9, 2.3])
     ...     def linearize(self, x):
     ...         A = np.stack([np.ones(3), self.t], -1)
     ...         return self.y - A @ x, A, None
@@ -199,7 +199,7 @@ def adjust(model, x0, options=Options()):
     ...         return np.array([x[0] + x[1] - 1.0]), np.array([[1.0, 1.0]])
     >>> res = adjust(Line(), np.zeros(2))
     >>> res.x.round(6).tolist(), int(res.redundancy)
-    ([-0.033333, 1.033333], 2)
+    ([-0.1, 1.1], 2)
     """
     x = np.array(x0, dtype=float)
     u = x.shape[-1]

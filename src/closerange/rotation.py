@@ -129,7 +129,7 @@ def to_angles(R, convention="phi-omega-kappa", degrees=False):
 
     Examples
     --------
-    >>> to_angles(from_angles(-30, 0, -20, degrees=True), degrees=True).round(9)
+    >>> to_angles(from_angles(-30, 0, -20, degrees=True), degrees=True).round(9) + 0.0
     array([-30.,   0., -20.])
     """
     _, first_two = _convention(convention)
@@ -178,7 +178,7 @@ def angles_jacobian(R, convention="phi-omega-kappa"):
     --------
     >>> R = from_angles(0.1, 0.2, 0.3)
     >>> dR = from_angles(0.1, 0.2, 0.3 + 1e-7) - R
-    >>> (angles_jacobian(R) @ dR.ravel() / 1e-7).round(5).tolist()
+    >>> ((angles_jacobian(R) @ dR.ravel() / 1e-7).round(5) + 0.0).tolist()
     [0.0, 0.0, 1.0]
     """
     _, first_two = _convention(convention)
