@@ -224,6 +224,7 @@ def adjust(model, x0, options=Options()):
         if not np.isfinite(x).all():
             break
     _, Q = _solve(model, A, p, l, W, C, inverse=True)
+    Q = np.broadcast_to(Q, batch + (u, u))  # a Jacobian shared by the batch gives one Q
     w = np.ones_like(l) if p is None else np.broadcast_to(p, l.shape)
     v = -l
     vtpv = np.einsum("...n,...n,...n->...", v, w, v)
@@ -312,7 +313,11 @@ def _raise_defect(model, M, u):
         if sv[-1] <= 1e3 * np.finfo(float).eps * sv[0]:
             bad = (b, Vt[-1, :u])
             break
-    where = "" if not batch or bad is None else f" in problem {np.unravel_index(bad[0], batch)}"
+    if not batch or bad is None:
+        where = ""
+    else:
+        index = tuple(int(i) for i in np.unravel_index(bad[0], batch))
+        where = f" in problem {index[0] if len(index) == 1 else index}"
     if bad is None or bad[1] is None:
         raise DatumDefectError(f"{model.title}: the normal equations are singular or not finite{where}")
     vec = np.abs(bad[1])

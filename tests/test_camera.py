@@ -1,0 +1,71 @@
+"""Camera model: collinearity against a hand computation, its Jacobian, Brown correction."""
+import numpy as np
+import pytest
+
+from closerange import Brown, Camera, rotation
+from closerange.camera import collinearity
+from closerange.exceptions import InputError
+from helpers import assert_jacobian
+
+CAM = Camera(50.0, 0.12, -0.07)
+R = rotation.from_angles(-30.0, 10.0, -20.0, degrees=True)
+CENTER = np.array([18.0, 5.0, 12.0])
+POINTS = np.array([[10.0, 0.0, 0.0], [0.0, 10.0, 10.0], [5.0, 5.0, 11.0], [10.0, 10.0, 0.0]])
+
+
+def test_projection_by_hand():
+    # x - x0 = -f (a1 dX + b1 dY + c1 dZ) / (a3 dX + b3 dY + c3 dZ), Lu Jue eq. 1
+    d = POINTS - CENTER
+    expected_x = CAM.x0 - CAM.f * (d @ R[:, 0]) / (d @ R[:, 2])
+    expected_y = CAM.y0 - CAM.f * (d @ R[:, 1]) / (d @ R[:, 2])
+    xy, _, _, depth = collinearity(CAM, R, CENTER, POINTS)
+    np.testing.assert_allclose(xy, np.stack([expected_x, expected_y], -1), rtol=1e-14)
+    assert np.all(depth < 0)  # the house is in front of image 1
+    # the image vectors point back along the rays
+    v = R @ CAM.image_vectors(xy)[..., None]
+    cross = np.cross(v[..., 0], d)
+    assert np.abs(cross).max() < 1e-12 * np.abs(d).max() * CAM.f
+
+
+def test_collinearity_jacobians():
+    assert_jacobian(lambda c: collinearity(CAM, R, c, POINTS)[0], lambda c: collinearity(CAM, R, c, POINTS)[1], CENTER)
+    assert_jacobian(
+        lambda r: collinearity(CAM, r.reshape(3, 3), CENTER, POINTS)[0],
+        lambda r: collinearity(CAM, r.reshape(3, 3), CENTER, POINTS)[2],
+        R.ravel(),
+    )
+
+
+def test_batched_projection_broadcasts():
+    Rs = rotation.from_angles([0.1, 0.2], [0.3, -0.2], [1.0, 2.0])
+    centers = np.array([[30.0, 0, 5], [0, 30.0, 5]])
+    xy = CAM.project(Rs, centers, POINTS)
+    assert xy.shape == (2, 4, 2)
+    for k in range(2):
+        np.testing.assert_allclose(xy[k], CAM.project(Rs[k], centers[k], POINTS), rtol=1e-15)
+
+
+def test_brown_correction_by_hand():
+    b = Brown(k1=1e-4, k2=-2e-7, k3=3e-10, p1=2e-5, p2=-1e-5, b1=1e-3, b2=-2e-3)
+    d = np.array([3.0, -4.0])
+    ax, ay = (1 + 1e-3) * 3.0 + (-2e-3) * (-4.0), -4.0
+    r2 = ax**2 + ay**2
+    radial = 1e-4 * r2 - 2e-7 * r2**2 + 3e-10 * r2**3
+    expected = [
+        ax + ax * radial + 2e-5 * (r2 + 2 * ax**2) + 2 * (-1e-5) * ax * ay,
+        ay + ay * radial + 2 * 2e-5 * ax * ay + (-1e-5) * (r2 + 2 * ay**2),
+    ]
+    np.testing.assert_allclose(b.correct(d), expected, rtol=1e-15)
+    cam = Camera(50.0, 0.5, 0.25, distortion=b)
+    np.testing.assert_allclose(cam.image_vectors(d + [0.5, 0.25]), expected + [-50.0], rtol=1e-15)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"f": -5.0}, "positive"),
+    ({"f": float("nan")}, "finite"),
+    ({"f": 50.0, "x0": "a"}, "x0"),
+    ({"f": 50.0, "distortion": (1, 2)}, "distortion"),
+])
+def test_bad_camera(kwargs, message):
+    with pytest.raises(InputError, match=message):
+        Camera(**kwargs)

@@ -1,0 +1,113 @@
+"""Angle conventions of DESIGN.md against explicit matrices, round trips, gimbal lock."""
+import numpy as np
+import pytest
+
+from closerange import rotation
+from closerange.exceptions import InputError
+from helpers import numeric_jacobian
+
+
+def _rphi(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]])
+
+
+def _rphi_prime(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def _romega(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def _rkappa(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+EXPLICIT = {
+    "phi-omega-kappa": lambda p, o, k: _rphi(p) @ _romega(o) @ _rkappa(k),
+    "omega-phi-kappa": lambda p, o, k: _romega(o) @ _rphi_prime(p) @ _rkappa(k),
+}
+RNG = np.random.default_rng(20261213)
+ANGLES = RNG.uniform(-np.pi, np.pi, (2000, 3))
+
+
+@pytest.mark.parametrize("convention", sorted(EXPLICIT))
+def test_matrices_equal_the_design_definitions(convention):
+    R = rotation.from_angles(*ANGLES.T, convention=convention)
+    expected = np.array([EXPLICIT[convention](*a) for a in ANGLES[:200]])
+    assert R.shape == (2000, 3, 3)
+    np.testing.assert_allclose(R[:200], expected, atol=1e-15)
+    np.testing.assert_allclose(np.swapaxes(R, 1, 2) @ R, np.broadcast_to(np.eye(3), R.shape), atol=1e-14)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-14)
+
+
+@pytest.mark.parametrize("convention", sorted(EXPLICIT))
+def test_round_trip_random_angles(convention):
+    R = rotation.from_angles(*ANGLES.T, convention=convention)
+    back = rotation.to_angles(R, convention=convention)
+    assert np.abs(rotation.from_angles(*back.T, convention=convention) - R).max() < 1e-12
+    # angles in the principal range come back themselves
+    middle = 1 if convention == "phi-omega-kappa" else 0  # omega, resp. phi, in (-90, 90)
+    principal = ANGLES.copy()
+    principal[:, middle] /= 2.0
+    R = rotation.from_angles(*principal.T, convention=convention)
+    np.testing.assert_allclose(rotation.to_angles(R, convention=convention), principal, atol=1e-12)
+
+
+@pytest.mark.parametrize("convention", sorted(EXPLICIT))
+@pytest.mark.parametrize("offset", [0.0, 1e-15, 1e-13, 1e-10, 1e-8, 1e-6, 1e-3])
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_round_trip_at_and_near_gimbal_lock(convention, offset, sign):
+    middle = sign * (np.pi / 2 - offset)
+    outer = RNG.uniform(-np.pi, np.pi, (200, 2))
+    if convention == "phi-omega-kappa":
+        R = rotation.from_angles(outer[:, 0], middle, outer[:, 1], convention=convention)
+    else:
+        R = rotation.from_angles(middle, outer[:, 0], outer[:, 1], convention=convention)
+    back = rotation.to_angles(R, convention=convention)
+    assert np.abs(rotation.from_angles(*back.T, convention=convention) - R).max() < 1e-12
+
+
+def test_degrees_and_broadcasting():
+    R = rotation.from_angles(-30.0, 0.0, [0.0, -20.0], degrees=True)
+    assert R.shape == (2, 3, 3)
+    np.testing.assert_allclose(rotation.to_angles(R, degrees=True), [[-30, 0, 0], [-30, 0, -20]], atol=1e-12)
+    # Lu Jue's image 1 looks towards -X and down
+    np.testing.assert_allclose(R[0] @ [0, 0, -1], [-0.5, 0, -np.sqrt(3) / 2], atol=1e-15)
+
+
+@pytest.mark.parametrize("convention", sorted(EXPLICIT))
+def test_angles_jacobian_inverts_the_angle_derivatives(convention):
+    for a in ANGLES[:20]:
+        a = a * [1, 0.5, 1] if convention == "phi-omega-kappa" else a * [0.5, 1, 1]
+        R = rotation.from_angles(*a, convention=convention)
+        J = rotation.angles_jacobian(R, convention)
+        dR = numeric_jacobian(lambda b: rotation.from_angles(*b, convention=convention).ravel(), a)
+        np.testing.assert_allclose(J @ dR, np.eye(3), atol=1e-8)
+
+
+def test_orthonormalize_gives_nearest_rotation():
+    R = rotation.from_angles(*ANGLES[:50].T)
+    noisy = R + RNG.normal(scale=1e-4, size=R.shape)
+    Q = rotation.orthonormalize(noisy)
+    np.testing.assert_allclose(np.swapaxes(Q, 1, 2) @ Q, np.broadcast_to(np.eye(3), Q.shape), atol=1e-14)
+    np.testing.assert_allclose(np.linalg.det(Q), 1.0, atol=1e-14)
+    assert np.abs(Q - R).max() < 1e-3
+    # a reflection is turned into the nearest proper rotation
+    assert np.linalg.det(rotation.orthonormalize(np.diag([1.0, 1.0, -1.0]))) == pytest.approx(1.0)
+    np.testing.assert_allclose(rotation.orthonormalize(R), R, atol=1e-14)
+
+
+def test_bad_input():
+    with pytest.raises(InputError, match="unknown angle convention"):
+        rotation.from_angles(0, 0, 0, convention="kappa-phi-omega")
+    with pytest.raises(InputError, match="finite"):
+        rotation.from_angles(np.nan, 0, 0)
+    with pytest.raises(InputError, match="not a rotation"):
+        rotation.to_angles(np.diag([1.0, 1.0, -1.0]))
+    with pytest.raises(InputError, match="shape"):
+        rotation.to_angles(np.eye(2))
