@@ -138,7 +138,10 @@ def collinearity(camera, R, center, XYZ):
         ``u_z = a3 dX + b3 dY + c3 dZ`` (Z-bar of eq. 5); negative in front.
     """
     R = np.asarray(R, dtype=float)
-    D = np.asarray(XYZ, dtype=float) - np.asarray(center, dtype=float)[..., None, :]
+    XYZ = np.asarray(XYZ, dtype=float)
+    center = np.asarray(center, dtype=float)
+    batch = np.broadcast_shapes(R.shape[:-2], center.shape[:-1], XYZ.shape[:-2])
+    D = np.broadcast_to(XYZ - center[..., None, :], batch + XYZ.shape[-2:])
     u = np.einsum("...ik,...ni->...nk", R, D)
     zbar = u[..., 2]
     f = camera.f

@@ -89,7 +89,8 @@ class Adjustment:
     ``weights`` p; ``vtpv``; ``n_observations``, ``n_unknowns``,
     ``n_conditions``, ``redundancy``; ``sigma0`` (a posteriori, in the unit
     of ``sqrt(p) v``); ``cofactor`` Q; ``iterations``; ``converged``;
-    ``termination`` (text); ``last_correction`` (|dx| of the last step).
+    ``last_correction`` (|dx| of the last step); ``termination`` (text,
+    made on request).
     """
 
     title: str
@@ -106,9 +107,22 @@ class Adjustment:
     cofactor: np.ndarray
     iterations: np.ndarray
     converged: np.ndarray
-    termination: np.ndarray
     last_correction: np.ndarray
     options: Options = field(default_factory=Options)
+
+    @property
+    def termination(self):
+        """Why the iteration stopped, as the measured value against its threshold."""
+        tol, limit = self.options.step_tolerance, self.options.max_iterations
+
+        def text(converged, last):
+            if converged:
+                return f"converged: |dx| = {last:.2g} <= {tol:g} (|x| + {tol:g})"
+            return f"not converged after {limit} iterations: last |dx| = {last:.2g}"
+
+        if np.ndim(self.converged) == 0:
+            return text(bool(self.converged), float(self.last_correction))
+        return np.vectorize(text, otypes=[object])(self.converged, self.last_correction)
 
     @property
     def cov(self):
@@ -231,21 +245,11 @@ def adjust(model, x0, options=Options()):
     n = np.count_nonzero(w > 0, axis=-1)
     c = 0 if C is None else C.shape[-2]
     r, sigma0 = redundancy_sigma0(vtpv, n, u, c)
-    termination = np.where(
-        converged,
-        np.char.add(np.char.add("converged: |dx| = ", _fmt(last)), f" <= {tol:g} (|x| + {tol:g})"),
-        np.char.add(f"not converged after {options.max_iterations} iterations: last |dx| = ", _fmt(last)),
-    )
     return Adjustment(
         title=model.title, names=tuple(model.names), x=x, residuals=v, weights=w, vtpv=vtpv,
         n_observations=n, n_unknowns=u, n_conditions=c, redundancy=r, sigma0=sigma0,
-        cofactor=Q, iterations=iterations, converged=converged,
-        termination=termination if batch else termination[()], last_correction=last, options=options,
+        cofactor=Q, iterations=iterations, converged=converged, last_correction=last, options=options,
     )
-
-
-def _fmt(a):
-    return np.vectorize(lambda v: f"{v:.2g}", otypes=[str])(np.asarray(a, dtype=float))
 
 
 def _linearize(model, x):

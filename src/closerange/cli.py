@@ -1,0 +1,51 @@
+"""The command line: thin commands, one library call each."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+
+from .exceptions import CloserangeError
+
+app = typer.Typer(help="Rigorous analytical photogrammetry with big rotation angles.", no_args_is_help=True)
+demo = typer.Typer(help="Run a paper's case study on built-in data.", no_args_is_help=True)
+app.add_typer(demo, name="demo")
+console = Console()
+
+
+def _fail(error):
+    console.print(f"[bold red]error:[/] {error}", highlight=False)
+    raise typer.Exit(1)
+
+
+@demo.command("house")
+def demo_house(
+    noise: float = typer.Option(0.1, "--noise", help="Image noise sigma in mm (the paper: 0.1)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the noise."),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the figures to this JSON file."),
+    plot: Path = typer.Option(Path("house-check-points.png"), "--plot", help="PNG of the check-point errors (Figure 2)."),
+):
+    """Lu Jue's case study: the house, 4 oblique images, 3 control points."""
+    from .io.files import write_json_atomic
+    from .report.plots import check_point_errors
+    from .simulate.house import study
+
+    try:
+        result = study(noise_mm=noise, seed=seed)
+    except CloserangeError as error:
+        _fail(error)
+    console.print(result.summary(), highlight=False)
+    h = result.house
+    check = [h.point_ids.index(pid) for pid in result.check_ids]
+    check_point_errors(h.points[check], result.check_differences_mm, result.check_ids, plot, centers=h.centers,
+                       title=f"House check points, noise {noise:g} mm")
+    console.print(f"\nplot: {plot}")
+    if json_out is not None:
+        write_json_atomic(json_out, result.statistics())
+        console.print(f"figures: {json_out}")
+
+
+def main():
+    app()

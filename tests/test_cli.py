@@ -1,0 +1,46 @@
+"""The real command in a subprocess: the demo's acceptance figures."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+
+def _run(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "closerange", *args], cwd=cwd, capture_output=True, text=True)
+
+
+def test_demo_house_noise_free_reproduces_the_truth(tmp_path):
+    out = _run("demo", "house", "--noise", "0", "--json", "f.json", "--plot", "fig.png", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    figures = json.loads((tmp_path / "f.json").read_text())
+    assert figures["noise_mm"] == 0.0
+    assert len(figures["check_points"]) == 22
+    for p in figures["check_points"]:
+        assert max(abs(p["dX_mm"]), abs(p["dY_mm"]), abs(p["dZ_mm"])) < 1e-5
+    for e in figures["eo_differences"]:
+        assert max(abs(e[k]) for k in ("dXs_mm", "dYs_mm", "dZs_mm")) < 1e-5
+        assert max(abs(e[k]) for k in ("dphi_arcsec", "domega_arcsec", "dkappa_arcsec")) < 1e-4
+    assert (tmp_path / "fig.png").stat().st_size > 10_000
+    assert "paper" in out.stdout
+
+
+def test_demo_house_with_noise_reports_consistent_figures(tmp_path):
+    out = _run("demo", "house", "--noise", "0.1", "--seed", "5", "--json", "f.json", "--plot", "fig.png", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    f = json.loads((tmp_path / "f.json").read_text())
+    d = np.array([[p["dX_mm"], p["dY_mm"], p["dZ_mm"]] for p in f["check_points"]])
+    np.testing.assert_allclose(f["check_rmse_mm"], np.sqrt(np.mean(d**2, axis=0)), rtol=1e-12)
+    # one draw of 22 points: the RMS lies within a factor 2 of the prediction
+    ratio = np.array(f["check_rmse_mm"]) / np.array(f["predicted_check_std_mm"])
+    assert np.all((ratio > 0.5) & (ratio < 2.0)), ratio
+    assert set(f) >= {"noise_mm", "seed", "check_points", "check_rmse_mm", "check_max_mm",
+                      "predicted_check_std_mm", "eo_differences"}
+    assert f["seed"] == 5
+
+
+def test_demo_rejects_negative_noise(tmp_path):
+    out = _run("demo", "house", "--noise", "-1", cwd=tmp_path)
+    assert out.returncode == 1
+    assert "noise must be a non-negative number" in out.stdout
+    assert "Traceback" not in out.stdout + out.stderr
