@@ -1,6 +1,6 @@
 """Monte Carlo of Lu Jue's house: empirical errors against the chain's predicted precision.
 
-    python benchmarks/house_montecarlo.py [--trials 500] [--noise 0.1] [--seed 0]
+    python benchmarks/house_montecarlo.py [--trials 1000] [--noise 0.1] [--seed 0]
 
 Runs the analytical chain on ``trials`` noisy measurement sets (one batched
 call), and prints, per axis for the check points and per parameter for the
@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from closerange.orient.resection import resection
 from closerange.pipeline import ImagePoints, analytical_chain, chain_covariance
 from closerange.rotation import to_angles
 from closerange.simulate.house import house
@@ -20,7 +21,7 @@ from closerange.simulate.house import house
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--trials", type=int, default=500)
+    parser.add_argument("--trials", type=int, default=1000)
     parser.add_argument("--noise", type=float, default=0.1)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
@@ -49,16 +50,23 @@ def main():
     d_eo = np.concatenate([(chains.centers - h.centers) * 1e3, d_angles * arcsec], axis=-1)
     scale = np.r_[[1e3] * 3, [arcsec] * 3]
     sd = np.sqrt(np.diagonal(cov_eo, axis1=1, axis2=2)) * scale
-    print("\nexterior orientation    Xs(mm)    Ys(mm)    Zs(mm)  phi(\")  omega(\")  kappa(\")")
-    worst = 0.0
-    for i, image in enumerate(h.image_ids):
-        e = np.sqrt(np.mean(d_eo[:, i] ** 2, axis=0))
-        print(f"  image {image} empirical " + "".join(f"{v:9.3f}" for v in e))
-        print(f"          predicted " + "".join(f"{v:9.3f}" for v in sd[i]))
-        print(f"          ratio     " + "".join(f"{v:9.3f}" for v in e / sd[i]))
-        worst = max(worst, np.abs(e / sd[i] - 1).max())
-    worst = max(worst, np.abs(emp / pred - 1).max())
-    print(f"\nlargest deviation of a ratio from 1: {worst:.3f} ({'within' if worst <= 0.1 else 'OUTSIDE'} 10 %)")
+    # the paper's Table 2 evaluation: each image resected on the known points, predicted by its own covariance
+    known = resection(xy, h.points, h.camera, sigma=args.noise)
+    d_known = np.concatenate([(known.center - h.centers) * 1e3,
+                              np.angle(np.exp(1j * (to_angles(known.R) - to_angles(h.R)))) * arcsec], axis=-1)
+    sd_known = np.sqrt(np.diagonal(known.eo_cov(a_priori=True)[0], axis1=-2, axis2=-1)) * scale
+    worst = np.abs(emp / pred - 1).max()
+    for title, d, s in (("exterior orientation of the chain", d_eo, sd),
+                        ("resection on the known points (Table 2)", d_known, sd_known)):
+        print(f"\n{title:40}Xs(mm)   Ys(mm)   Zs(mm)   phi(\") omega(\") kappa(\")")
+        for i, image in enumerate(h.image_ids):
+            e = np.sqrt(np.mean(d[:, i] ** 2, axis=0))
+            print(f"  image {image} empirical{'':22}" + "".join(f"{v:9.3f}" for v in e))
+            print(f"          predicted{'':22}" + "".join(f"{v:9.3f}" for v in s[i]))
+            print(f"          ratio{'':26}" + "".join(f"{v:9.3f}" for v in e / s[i]))
+            worst = max(worst, np.abs(e / s[i] - 1).max())
+    print(f"\nlargest deviation of a ratio from 1: {worst:.3f} ({'within' if worst <= 0.1 else 'OUTSIDE'} 10 %); "
+          f"sampling sd of one ratio about {1 / np.sqrt(2 * args.trials):.3f}")
 
 
 if __name__ == "__main__":

@@ -111,3 +111,25 @@ def test_bad_input():
         rotation.to_angles(np.diag([1.0, 1.0, -1.0]))
     with pytest.raises(InputError, match="shape"):
         rotation.to_angles(np.eye(2))
+
+
+def test_orthogonality_conditions_have_full_rank_where_the_printed_set_does_not():
+    from helpers import assert_jacobian
+
+    R = rotation.from_angles(0.0, 0.0, np.pi / 4)
+    W, C = rotation.orthogonality(R)
+    assert np.abs(W).max() < 1e-15 and np.linalg.matrix_rank(C) == 6
+    # eq. 3 as printed: row norms and column products
+    rows = np.zeros((3, 3, 3))
+    for i in range(3):
+        rows[i, i] = 2 * R[i]
+    cols = np.zeros((3, 3, 3))
+    for k, (i, j) in enumerate(((0, 1), (0, 2), (1, 2))):
+        cols[k, :, i], cols[k, :, j] = R[:, j], R[:, i]
+    printed = np.concatenate([rows, cols]).reshape(6, 9)
+    assert np.linalg.matrix_rank(printed) == 5
+    # the conditions vanish exactly on rotations, and their Jacobian is right
+    assert np.abs(rotation.orthogonality(rotation.from_angles(*ANGLES[:100].T))[0]).max() < 1e-14
+    M = RNG.normal(size=(3, 3))
+    assert_jacobian(lambda r: rotation.orthogonality(r.reshape(3, 3))[0],
+                    lambda r: rotation.orthogonality(r.reshape(3, 3))[1], M.ravel())

@@ -18,8 +18,8 @@ estimate:
 * the cofactor matrix of the unknowns under the conditions, the ``u x u``
   upper-left block of the inverse bordered matrix; ``cov = sigma0^2 Q``.
 
-The unknowns are equilibrated (``D = diag(N)^-1/2``, condition rows to unit
-norm) before solving. A singular bordered system raises
+The unknowns are equilibrated (``D = diag(N)^-1/2``, diagonals floored at
+1e-12 of the largest; condition rows to unit norm) before solving. A singular bordered system raises
 :class:`~closerange.exceptions.DatumDefectError` naming the unknowns in its
 null space. Non-convergence is not an error: ``converged`` is False,
 ``termination`` says why, ``last_correction`` gives the last ``|dx|``.
@@ -265,8 +265,11 @@ def _solve(model, A, p, l, W, C, inverse=False):
     N = np.einsum("...ni,...nj->...ij", Ap, A)
     g = np.einsum("...ni,...n->...i", Ap, l)
     u = N.shape[-1]
-    d = np.sqrt(np.abs(np.diagonal(N, axis1=-2, axis2=-1)))
-    d = 1.0 / np.where(d > 0, d, 1.0)
+    # Jacobi scaling; a diagonal below 1e-12 of the largest (rounding noise of
+    # an unknown fixed by the conditions alone) is floored, not amplified
+    diag = np.abs(np.diagonal(N, axis1=-2, axis2=-1))
+    floor = 1e-12 * diag.max(axis=-1, keepdims=True)
+    d = 1.0 / np.sqrt(np.where(diag > floor, diag, np.where(floor > 0, floor, 1.0)))
     if C is None:
         M = N * d[..., :, None] * d[..., None, :]
         rhs = g * d

@@ -29,7 +29,7 @@ import numpy as np
 
 from .exceptions import InputError
 
-__all__ = ["from_angles", "to_angles", "orthonormalize", "angles_jacobian", "CONVENTIONS"]
+__all__ = ["from_angles", "to_angles", "orthonormalize", "angles_jacobian", "orthogonality", "CONVENTIONS"]
 
 
 def _rphi(a):
@@ -202,6 +202,46 @@ def angles_jacobian(R, convention="phi-omega-kappa"):
         T[..., row, j, :] -= 0.5 * R[..., i, :]
     T = T.reshape(R.shape[:-2] + (3, 9))
     return np.linalg.solve(K, T)
+
+
+_PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+
+
+def orthogonality(R):
+    """The six orthogonality conditions of the nine elements (Lu Jue eqs. 3, 6).
+
+    The independent elements of ``R^T R - I``: the column norms
+    ``a1^2 + b1^2 + c1^2 - 1`` (columns 1, 2, 3), then the column products
+    ``a1 a2 + b1 b2 + c1 c2`` (columns 1-2, 1-3, 2-3). Eq. 3 as printed mixes
+    row norms with column products; that set has the same solutions but loses
+    rank wherever the matrix of squared elements of ``R`` is singular (e.g.
+    at 45 degrees about a coordinate axis), which makes the bordered normal
+    equations singular there. ``R^T R = I`` has rank 6 at every rotation.
+
+    Parameters
+    ----------
+    R : array_like, shape (..., 3, 3)
+
+    Returns
+    -------
+    W : ndarray, shape (..., 6)
+        Misclosures.
+    C : ndarray, shape (..., 6, 9)
+        Derivatives with respect to ``a1 ... c3`` (row-major).
+
+    Examples
+    --------
+    >>> W, C = orthogonality(from_angles(0.0, 0.0, np.pi / 4))
+    >>> float(np.abs(W).max()) < 1e-15, int(np.linalg.matrix_rank(C))
+    (True, 6)
+    """
+    R = np.asarray(R, dtype=float)
+    W = np.stack([np.einsum("...i,...i->...", R[..., :, j], R[..., :, k]) - (j == k) for j, k in _PAIRS], axis=-1)
+    C = np.zeros(R.shape[:-2] + (6, 3, 3))
+    for row, (j, k) in enumerate(_PAIRS):  # d (col_j . col_k) / d R[i, l] = delta_lj R[i, k] + delta_lk R[i, j]
+        C[..., row, :, j] += R[..., :, k]
+        C[..., row, :, k] += R[..., :, j]
+    return W, C.reshape(R.shape[:-2] + (6, 9))
 
 
 def _check_rotation(R, name, tol=1e-6):

@@ -9,11 +9,10 @@ from closerange.lsq import Options
 from closerange.orient.absolute import (
     AbsoluteOrientationModel,
     absolute_orientation,
-    orthogonality,
     refine_similarity,
     similarity_start,
 )
-from closerange.rotation import angles_jacobian, from_angles, to_angles
+from closerange.rotation import angles_jacobian, from_angles, orthogonality, to_angles
 
 
 def rotation_error(R, R_true):
@@ -171,10 +170,10 @@ def test_paper_start_fails_for_big_rotations():
     assert (paper.scale[~ok] < 0).mean() > 0.5  # typically a false minimum with negative scale
     ours = absolute_orientation(model, obj)
     assert ours.converged.all() and rotation_error(ours.R, R).max() < 1e-12
-    # a half-turn: the paper's start converges to a wrong solution, sigma0 far from 0
+    # a half-turn: from the paper's start the iteration ends far from the truth
     half = np.diag([-1.0, -1.0, 1.0])
     wrong = refine_similarity(model[0], 2.0 * model[0] @ half.T, (1.0, np.eye(3), np.zeros(3)))
-    assert wrong.converged and wrong.scale < 0 and wrong.sigma0 > 0.1
+    assert wrong.scale < 0 and wrong.sigma0 > 0.1
     assert rotation_error(absolute_orientation(model[0], 2.0 * model[0] @ half.T).R, half) < 1e-12
 
 

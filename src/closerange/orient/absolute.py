@@ -33,12 +33,11 @@ import numpy as np
 
 from ..exceptions import DegenerateGeometryError, InputError
 from ..lsq import Adjustment, Options, adjust
-from ..rotation import angles_jacobian, to_angles
+from ..rotation import angles_jacobian, orthogonality, to_angles
 
 __all__ = [
     "Similarity",
     "AbsoluteOrientationModel",
-    "orthogonality",
     "similarity_start",
     "refine_similarity",
     "absolute_orientation",
@@ -177,26 +176,6 @@ class AbsoluteOrientationModel:
         C = np.zeros(x.shape[:-1] + (6, 13))
         C[..., 4:] = C9
         return W, C
-
-
-def orthogonality(R):
-    """Misclosures ``W`` (..., 6) and Jacobian ``C`` (..., 6, 9) of eq. 3/6.
-
-    Rows: the three row norms of ``R`` minus one, then the products of
-    columns 1-2, 1-3, 2-3 (``a1 a2 + b1 b2 + c1 c2`` ...), as in eq. 6.
-    """
-    R = np.asarray(R, dtype=float)
-    G = np.swapaxes(R, -1, -2) @ R
-    W = np.concatenate(
-        [(R * R).sum(axis=-1) - 1.0, np.stack([G[..., 0, 1], G[..., 0, 2], G[..., 1, 2]], axis=-1)], axis=-1
-    )
-    C = np.zeros(R.shape[:-2] + (6, 3, 3))
-    for i in range(3):
-        C[..., i, i, :] = 2.0 * R[..., i, :]
-    for k, (i, j) in enumerate(((0, 1), (0, 2), (1, 2))):
-        C[..., 3 + k, :, i] = R[..., :, j]
-        C[..., 3 + k, :, j] = R[..., :, i]
-    return W, C.reshape(R.shape[:-2] + (6, 9))
 
 
 def similarity_start(model, object, weights=None):

@@ -139,16 +139,23 @@ def house():
 
 
 _ARCSEC = 180.0 / np.pi * 3600.0
+_EO_KEYS = ("dXs_mm", "dYs_mm", "dZs_mm", "dphi_arcsec", "domega_arcsec", "dkappa_arcsec")
+_SD_KEYS = ("Xs_mm", "Ys_mm", "Zs_mm", "phi_arcsec", "omega_arcsec", "kappa_arcsec")
 
 
 @dataclass
 class HouseStudy:
-    """The house case study run through the chain (see :func:`study`).
+    """The house case study (see :func:`study`). Differences are computed - true.
 
-    Differences are computed - true: ``check_differences_mm`` (n_check, 3),
-    ``eo_differences`` (4, 6) in mm and arc seconds; predictions are the
-    chain's propagated standard deviations for the same noise
-    (``*_per_mm`` for 1 mm of image noise, so they scale linearly).
+    ``check_differences_mm`` (22, 3): check points from the chain.
+    ``eo_differences`` (4, 6), mm and arc seconds: space resection of each
+    image on the known coordinates of all 25 points (the paper's Table 2
+    evaluation); ``chain_eo_differences``: the chain's own final
+    orientations (resection on the chain's object points). The ``*_per_mm``
+    arrays are the predicted standard deviations for 1 mm of image noise
+    (they scale linearly with the noise): the chain's propagated covariance
+    for the check points and the chain EO, the resection's own covariance
+    for ``eo_differences``.
     """
 
     noise_mm: float
@@ -158,8 +165,10 @@ class HouseStudy:
     check_ids: tuple
     check_differences_mm: np.ndarray
     eo_differences: np.ndarray
+    chain_eo_differences: np.ndarray
     check_std_per_mm: np.ndarray
     eo_std_per_mm: np.ndarray
+    chain_eo_std_per_mm: np.ndarray
 
     @property
     def check_rmse_mm(self):
@@ -176,9 +185,32 @@ class HouseStudy:
         """RMS over the check points of the predicted standard deviations, per axis."""
         return self.noise_mm * np.sqrt(np.mean(self.check_std_per_mm**2, axis=0))
 
+    def implied_noise_mm(self):
+        """Image noise at which our predicted precision equals the paper's figures.
+
+        To first order every result scales with the image noise, so
+        ``noise = paper figure / (predicted sd per mm)``, pooled as an RMS:
+        from the check-point RMS (three axes), from Table 2 read as resection
+        on the known points (24 values), and from Table 2 read as the chain's
+        orientations.
+        """
+        paper_check = np.asarray(PAPER["check_rmse_mm"])
+        per_mm = np.sqrt(np.mean(self.check_std_per_mm**2, axis=0))
+        table2 = np.asarray(PAPER["eo_differences"])[:, 1:]
+        return {
+            "from_check_points": float(np.sqrt(np.mean((paper_check / per_mm) ** 2))),
+            "from_table_2_resection": float(np.sqrt(np.mean((table2 / self.eo_std_per_mm) ** 2))),
+            "from_table_2_chain": float(np.sqrt(np.mean((table2 / self.chain_eo_std_per_mm) ** 2))),
+        }
+
     def statistics(self):
         """The figures as a JSON-serialisable dict (the demo's ``--json``)."""
         max_id, max_d = self.check_max
+        images = self.house.image_ids
+
+        def rows(keys, values):
+            return [dict(zip(("image",) + keys, [image] + v)) for image, v in zip(images, values.tolist())]
+
         return {
             "noise_mm": self.noise_mm,
             "seed": self.seed,
@@ -190,101 +222,98 @@ class HouseStudy:
             "check_max_mm": max_d.tolist(),
             "check_max_point": max_id,
             "predicted_check_std_mm": self.predicted_check_std_mm.tolist(),
-            "eo_differences": [
-                dict(zip(("image", "dXs_mm", "dYs_mm", "dZs_mm", "dphi_arcsec", "domega_arcsec", "dkappa_arcsec"),
-                         [image] + d))
-                for image, d in zip(self.house.image_ids, self.eo_differences.tolist())
-            ],
-            "predicted_eo_std": [
-                dict(zip(("image", "Xs_mm", "Ys_mm", "Zs_mm", "phi_arcsec", "omega_arcsec", "kappa_arcsec"),
-                         [image] + d))
-                for image, d in zip(self.house.image_ids, (self.noise_mm * self.eo_std_per_mm).tolist())
-            ],
-            "paper": PAPER,
+            "eo_differences": rows(_EO_KEYS, self.eo_differences),
+            "predicted_eo_std": rows(_SD_KEYS, self.noise_mm * self.eo_std_per_mm),
+            "chain_eo_differences": rows(_EO_KEYS, self.chain_eo_differences),
+            "predicted_chain_eo_std": rows(_SD_KEYS, self.noise_mm * self.chain_eo_std_per_mm),
             "implied_noise_mm": self.implied_noise_mm(),
-        }
-
-    def implied_noise_mm(self):
-        """Image noise at which our predicted precision equals the paper's figures.
-
-        The chain is linear in the noise to first order, so the predicted
-        standard deviations scale with it: ``noise = paper RMS / (RMS per mm)``,
-        once from the check-point RMS (all three axes pooled) and once from
-        Table 2 (all 24 EO differences pooled, as RMS against the predicted
-        standard deviations per mm).
-        """
-        paper_check = np.asarray(PAPER["check_rmse_mm"])
-        per_mm = np.sqrt(np.mean(self.check_std_per_mm**2, axis=0))
-        table2 = np.asarray(PAPER["eo_differences"])[:, 1:]
-        return {
-            "from_check_points": float(np.sqrt(np.mean(paper_check**2) / np.mean(per_mm**2))),
-            "from_table_2": float(np.sqrt(np.mean((table2 / self.eo_std_per_mm) ** 2))),
+            "paper": PAPER,
         }
 
     def summary(self):
         """The demo's printout: ours beside the paper's, and what explains the difference."""
-        s = self.statistics()
         lines = [
             "Lu Jue, section 4: the house, 4 oblique images, control points 23, 24, 25",
-            f"image noise {self.noise_mm:g} mm (seed {self.seed}); {len(self.check_ids)} check points",
+            f"image noise {self.noise_mm:g} mm (seed {self.seed}); {len(self.check_ids)} check points; "
+            "the chain: relative orientations 1-2, 2-3, 3-4, bridging, strip, intersection, "
+            "absolute orientation, resections",
             "",
             "Check points, computed - true (mm)",
             f"  {'point':>5} {'dX':>9} {'dY':>9} {'dZ':>9}",
         ]
         for pid, d in zip(self.check_ids, self.check_differences_mm):
             lines.append(f"  {pid:>5} {d[0]:9.3f} {d[1]:9.3f} {d[2]:9.3f}")
-        rmse, pred, paper = self.check_rmse_mm, self.predicted_check_std_mm, PAPER["check_rmse_mm"]
         max_id, max_d = self.check_max
         lines += [
             "",
-            f"  {'':24}{'X':>9} {'Y':>9} {'Z':>9}",
-            f"  {'RMS, ours':24}" + "".join(f"{v:9.3f} " for v in rmse),
-            f"  {'predicted sd, ours':24}" + "".join(f"{v:9.3f} " for v in pred),
-            f"  {'RMS, paper':24}" + "".join(f"{v:9.3f} " for v in paper),
+            f"  {'':28}{'X':>9} {'Y':>9} {'Z':>9}",
+            f"  {'RMS, ours':28}" + "".join(f"{v:9.3f} " for v in self.check_rmse_mm),
+            f"  {'predicted sd (covariance)':28}" + "".join(f"{v:9.3f} " for v in self.predicted_check_std_mm),
+            f"  {'RMS, paper':28}" + "".join(f"{v:9.3f} " for v in PAPER["check_rmse_mm"]),
             f"  largest error: point {max_id} ({max_d[0]:.3f}, {max_d[1]:.3f}, {max_d[2]:.3f}) mm; "
             f"paper: point {PAPER['check_max_point']} ({', '.join(f'{v:.3f}' for v in PAPER['check_max_mm'])}) mm",
-            "",
-            "Exterior orientation from resection, computed - true (mm, arc seconds) [predicted sd]",
-            f"  {'image':>5} {'dXs':>9} {'dYs':>9} {'dZs':>9} {'dphi':>9} {'domega':>9} {'dkappa':>9}",
         ]
-        eo_sd = self.noise_mm * self.eo_std_per_mm
-        for i, image in enumerate(self.house.image_ids):
-            lines.append(f"  {image:>5} " + " ".join(f"{v:9.4f}" if k < 3 else f"{v:9.3f}"
-                                                   for k, v in enumerate(self.eo_differences[i])))
-            lines.append(f"  {'sd':>5} " + " ".join(f"{v:9.4f}" if k < 3 else f"{v:9.3f}" for k, v in enumerate(eo_sd[i])))
-            lines.append(f"  {'paper':>5} " + " ".join(f"{v:9.4f}" if k < 3 else f"{v:9.3f}"
-                                                   for k, v in enumerate(PAPER["eo_differences"][i][1:])))
-        implied = s["implied_noise_mm"]
-        lines += ["", "Ours against the paper's"]
-        ratio = np.asarray(paper) / np.where(pred > 0, pred, np.nan)
-        if self.noise_mm > 0:
-            lines.append(
-                f"  The paper's check-point RMS is {', '.join(f'{r:.3g}' for r in ratio)} times (X, Y, Z) the "
-                f"precision our chain predicts for {self.noise_mm:g} mm of image noise on this geometry; "
-                f"its Table 2 differences are {np.sqrt(np.mean((np.asarray(PAPER['eo_differences'])[:, 1:] / eo_sd) ** 2)):.3g} "
-                "times (RMS over all 24) our predicted standard deviations."
-            )
-        lines.append(
-            f"  Both are explained by the noise level, not by the geometry or the method: our predictions "
-            f"match the paper's check points for an image noise of {implied['from_check_points']:.2g} mm and its "
-            f"Table 2 for {implied['from_table_2']:.2g} mm, both far below the stated 0.1 mm "
-            f"(ratio {0.1 / implied['from_check_points']:.0f} and {0.1 / implied['from_table_2']:.0f}); the paper's "
-            "figures are one draw each, so they scatter about these values (an RMS over 22 points by ~15 %, a single "
-            "EO difference by its whole sd). The 25 points and their visibility are ours (the paper lists neither); "
-            "run `closerange demo house --noise "
-            f"{implied['from_check_points']:.2g}` to see figures of the paper's size."
-        )
+        paper_eo = np.asarray(PAPER["eo_differences"])[:, 1:]
+        for title, diff, per_mm, with_paper in (
+            ("Space resection on the known coordinates of all 25 points (the paper's Table 2)",
+             self.eo_differences, self.eo_std_per_mm, True),
+            ("The chain's own orientations (resection on the chain's object points)",
+             self.chain_eo_differences, self.chain_eo_std_per_mm, False),
+        ):
+            lines += ["", f"{title}, computed - true (mm, arc seconds)",
+                      f"  {'image':>5} {'dXs':>9} {'dYs':>9} {'dZs':>9} {'dphi':>9} {'domega':>9} {'dkappa':>9}"]
+            for i, image in enumerate(self.house.image_ids):
+                rows = [(str(image), diff[i]), ("sd", self.noise_mm * per_mm[i])]
+                if with_paper:
+                    rows.append(("paper", paper_eo[i]))
+                for label, values in rows:
+                    lines.append(f"  {label:>5} " + " ".join(
+                        f"{v:9.4f}" if k < 3 else f"{v:9.3f}" for k, v in enumerate(values)))
+        implied = self.implied_noise_mm()
+        lines += [
+            "",
+            "Ours against the paper's",
+            "  To first order every error scales with the image noise, so the noise that would make our "
+            "predicted precision equal the paper's figures is: "
+            f"{1e3 * implied['from_check_points']:.2f} um from its check-point RMS, "
+            f"{1e3 * implied['from_table_2_resection']:.2f} um from its Table 2 read as resection on the known "
+            f"points, and {1e3 * implied['from_table_2_chain']:.2f} um if Table 2 were the chain's orientations.",
+            *_explain(implied),
+            "  The 25 points and their visibility are ours (the paper lists neither), so the figures of a single "
+            "point (the paper's largest error is at its point 2) cannot be compared one to one.",
+        ]
         return "\n".join(lines)
 
 
+def _explain(implied):
+    """Sentences on what the implied noise levels say (computed, not assumed)."""
+    check, resec, chain = (implied[k] for k in ("from_check_points", "from_table_2_resection", "from_table_2_chain"))
+    spread = max(check, resec) / min(check, resec)
+    if spread > 2.0 or chain / check < spread and check / chain < spread:
+        return [f"  The check points and Table 2 imply noise levels {spread:.1f} times apart: no single "
+                "noise level explains the paper's figures on this geometry."]
+    noise = np.sqrt(check * resec)
+    return [
+        f"  The first two agree to a factor {spread:.2f} (single draws scatter: an RMS over 22 correlated check "
+        f"points, 24 single EO differences); the third is {max(check, chain) / min(check, chain):.1f} times off. "
+        "So the paper's Table 2 is resection on the known points, and its figures correspond to an image noise "
+        f"of about {1e3 * noise:.1f} um, {0.1 / noise:.0f} times less than the 0.1 mm it states. With 0.1 mm our "
+        "errors are as large as our covariance predicts, which a Monte Carlo over many seeds confirms "
+        "(benchmarks/house_montecarlo.py).",
+    ]
+
+
 def study(noise_mm=PAPER["noise_mm"], seed=0, options=None):
-    """Run Lu Jue's case study: simulate, orient by the chain, compare with the truth.
+    """Run Lu Jue's case study: simulate, orient, compare with the truth.
 
     The image points of the 4 images (noise ``noise_mm``, ``seed``) go
     through :func:`closerange.pipeline.analytical_chain` with points 23-25 as
-    control; check points and the resection EO are compared with the truth,
-    and the chain's propagated covariance gives the predicted precision.
+    control; the check points and the chain's orientations are compared with
+    the truth, with the chain's propagated covariance as prediction. Each
+    image is also resected on the known coordinates of all 25 points, as the
+    paper's Table 2 does, with the resection's own covariance as prediction.
     """
+    from ..orient.resection import resection
     from ..pipeline import ImagePoints, analytical_chain, chain_covariance
 
     h = house()
@@ -294,16 +323,23 @@ def study(noise_mm=PAPER["noise_mm"], seed=0, options=None):
     sigma = noise_mm if noise_mm > 0 else None
     chain = analytical_chain(ip, h.camera, control, sigma=sigma, options=options)
     cov_xyz, cov_eo = chain_covariance(ip, h.camera, control, sigma=1.0, options=options)
+    known = resection(xy, h.points, h.camera, sigma=1.0, options=options)  # the 4 images as one batch
     check = [h.point_ids.index(pid) for pid in h.check_ids]
-    d_xyz = (chain.xyz - h.points)[check] * 1e3
-    d_angles = _angle_difference(chain.R, h.R) * _ARCSEC
-    d_eo = np.concatenate([(chain.centers - h.centers) * 1e3, d_angles], axis=1)
-    sd_xyz = np.sqrt(np.diagonal(cov_xyz, axis1=1, axis2=2))[check] * 1e3
-    sd_eo = np.sqrt(np.diagonal(cov_eo, axis1=1, axis2=2)) * np.r_[[1e3] * 3, [_ARCSEC] * 3]
-    return HouseStudy(noise_mm=float(noise_mm), seed=int(seed), house=h, chain=chain, check_ids=h.check_ids,
-                      check_differences_mm=d_xyz, eo_differences=d_eo, check_std_per_mm=sd_xyz, eo_std_per_mm=sd_eo)
+    units = np.r_[[1e3] * 3, [_ARCSEC] * 3]
 
+    def eo_difference(R, centers):
+        d_angles = np.angle(np.exp(1j * (to_angles(R) - to_angles(h.R))))
+        return np.concatenate([centers - h.centers, d_angles], axis=1) * units
 
-def _angle_difference(R, R_true, convention="phi-omega-kappa"):
-    d = to_angles(R, convention) - to_angles(R_true, convention)
-    return np.angle(np.exp(1j * d))
+    def sd(cov):
+        return np.sqrt(np.diagonal(cov, axis1=-2, axis2=-1)) * units
+
+    return HouseStudy(
+        noise_mm=float(noise_mm), seed=int(seed), house=h, chain=chain, check_ids=h.check_ids,
+        check_differences_mm=(chain.xyz - h.points)[check] * 1e3,
+        eo_differences=eo_difference(known.R, known.center),
+        chain_eo_differences=eo_difference(chain.R, chain.centers),
+        check_std_per_mm=np.sqrt(np.diagonal(cov_xyz, axis1=1, axis2=2))[check] * 1e3,
+        eo_std_per_mm=sd(known.eo_cov(a_priori=True)),
+        chain_eo_std_per_mm=sd(cov_eo),
+    )

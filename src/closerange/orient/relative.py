@@ -1,0 +1,743 @@
+"""Dependent relative orientation (Lu Jue, section 3.1).
+
+The model frame is the frame of the left image (origin at its perspective
+centre). The right image has the rotation ``R`` (right-image vectors -> model
+frame, ``R_model_from_right``) and its perspective centre at the baseline
+``B = (Bx, By, Bz)`` with ``|B| = base``. Each point measured in both images
+gives the coplanarity condition (eq. 7)::
+
+    F = det [B; X1; X2] = B . (X1 x X2) = 0,   X1 = v1,  X2 = R v2,
+
+with the image vectors ``v = (x - x0, y - y0, -f)`` (distortion corrected,
+:meth:`closerange.Camera.image_vectors`). As the paper does, the twelve
+unknowns ``Bx By Bz a1 ... c3`` (``R`` row-major) are adjusted with seven
+conditions (eq. 11): ``|B|^2 = base^2`` and six orthogonality conditions, on
+the engine :func:`closerange.lsq.adjust`; redundancy ``n - 12 + 7 = n - 5``.
+
+Two corrections to the paper, both checked by the tests:
+
+* eq. 10's ``a15`` is ``dF/da2 = (y2 - y0)(By Z1 - Bz Y1)``; in general
+  ``dF/dR_ij = (B x X1)_i v2_j`` and ``dF/dB = X1 x X2``.
+* the orthogonality conditions are ``R^T R = I`` (three column norms and the
+  three products of columns). Eq. 11 mixes row norms with column products;
+  that set loses rank wherever the matrix of squared elements of ``R`` is
+  singular, e.g. for a rotation of 45 degrees about a coordinate axis, and the
+  bordered normal equations become singular there.
+
+Weights. ``F`` is a function of four measured coordinates ``(x1, y1, x2,
+y2)``; each equation gets ``p = 1 / (sigma^2 |g|^2)`` with the gradient ``g =
+dF/d(x1, y1, x2, y2)``, recomputed at every linearisation (the first-order
+equivalent of the Gauss-Helmert model). The residual of a point is then the
+Sampson distance ``F / |g|`` in mm: the shortest shift of its four image
+coordinates that satisfies the linearised coplanarity condition, and
+``sigma0`` (with ``sigma=None``) estimates the standard deviation of one image
+coordinate in mm.
+
+No approximate values are needed. The closed-form start is the normalised
+linear 8-point essential matrix (:func:`essential_candidates`), its fourfold
+ambiguity resolved by triangulating the points and keeping the candidate that
+puts them in front of both images (image-space depth ``u_z < 0``).
+
+Coplanar points. The conditioned 8-point system then has three null vectors
+instead of one, and the coplanarity condition has two solutions that both put
+every point in front of both images (Longuet-Higgins 1986). The points count
+as (nearly) coplanar when the 7th singular value of that system is within
+``COPLANAR_RATIO`` of the 9th (the noise level) and a homography transfers
+image 1 to image 2 at least twice as well as a rotation alone. A homography
+then gives both starts (:func:`homography_candidates`), both are refined, the
+better one (smaller ``v^T P v``) is the solution, the other is returned in
+``.alternatives`` and named in ``.summary()``. A second solution that puts
+points behind an image is dropped, and the summary says so.
+
+Zero baseline. When a rotation alone transfers image 1 to image 2 within
+``ROTATION_RATIO`` times the noise (``sqrt 2 sigma0`` per coordinate, from
+the adjustment; exactly, for noise-free points) the perspective centres
+coincide and the baseline direction is not determined:
+:class:`~closerange.exceptions.DegenerateGeometryError`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+
+from ..camera import Camera
+from ..exceptions import DatumDefectError, DegenerateGeometryError, InputError
+from ..lsq import Adjustment, Options, adjust
+from ..rotation import angles_jacobian, orthogonality, orthonormalize, to_angles
+
+__all__ = [
+    "RelativeOrientation",
+    "CoplanarityModel",
+    "coplanarity",
+    "essential_candidates",
+    "homography_candidates",
+    "relative_orientation",
+]
+
+NAMES = ("Bx", "By", "Bz", "a1", "a2", "a3", "b1", "b2", "b3", "c1", "c2", "c3")
+MIN_POINTS = 8
+#: (nearly) coplanar points: 7th <= COPLANAR_RATIO * 9th singular value of the
+#: conditioned 8-point design matrix (noise level), or <= RANK_TOLERANCE * the 1st
+COPLANAR_RATIO = 10.0
+RANK_TOLERANCE = 1e-9
+#: coplanar: besides, a homography transfers image 1 to image 2 this much better than a rotation
+PLANE_RATIO = 0.5
+#: pure rotation: a rotation transfers image 1 to image 2 within this factor of the noise
+ROTATION_RATIO = 2.0
+_PURE_ROTATION = ("the points are explained by a rotation alone{where}: the two perspective centres coincide "
+                  "(zero baseline, pure rotation), so the baseline direction is not determined")
+#: two refined solutions are the same when R and B / base agree to this
+SAME_SOLUTION = 1e-6
+_W = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+@dataclass
+class RelativeOrientation:
+    """Result of :func:`relative_orientation`. Arrays carry the batch dimensions ``(...)``.
+
+    Fields
+    ------
+    R : (..., 3, 3)
+        Rotation of the right image: right-image vectors -> model frame (the
+        left image's frame).
+    baseline : (..., 3)
+        Perspective centre of the right image in the model frame, ``|baseline| = base``.
+    sigma0 : (...,)
+        A posteriori standard deviation of unit weight: with ``sigma=None``
+        the estimated standard deviation of an image coordinate in mm,
+        otherwise the ratio to the given ``sigma``.
+    cov, cofactor : (..., 12, 12)
+        ``sigma0^2 Q`` and ``Q`` of ``Bx By Bz a1 ... c3``; ``Q`` is the a
+        priori covariance when ``sigma`` is given.
+    residuals : (..., n)
+        Sampson distances ``F_i / |dF_i / d(x1, y1, x2, y2)|`` in mm (signed).
+    iterations, converged, termination
+        From the engine.
+    adjustment : closerange.lsq.Adjustment
+        The engine's result for the solution.
+    coplanar : (...,) bool
+        Whether the points were found (nearly) coplanar (the homography start).
+    alternatives : list
+        The other solution(s) of a (nearly) coplanar scene that also put every
+        point in front of both images, as ``(R, baseline)`` tuples; for a
+        batch, nested lists with the batch shape (one list per problem).
+    alternatives_sigma0 : list
+        Their ``sigma0``, in the same layout.
+    """
+
+    R: np.ndarray
+    baseline: np.ndarray
+    sigma0: np.ndarray
+    cov: np.ndarray
+    cofactor: np.ndarray
+    residuals: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    termination: np.ndarray
+    adjustment: Adjustment
+    coplanar: np.ndarray
+    alternatives: list
+    alternatives_sigma0: list
+
+    def summary(self):
+        """The engine's report plus angles, baseline and any alternative solution."""
+        text = [self.adjustment.summary(), "", "  residuals: Sampson distance F / |dF/d(x1, y1, x2, y2)|, mm"]
+        if np.ndim(self.sigma0) > 0:
+            second = sum(1 for a in _per_problem(self.alternatives, np.ndim(self.sigma0)) if a)
+            many = int(np.count_nonzero(self.coplanar))
+            text.append(f"  (nearly) coplanar points in {many} of {np.size(self.sigma0)} problems; "
+                        f"{second} of them have a second solution in .alternatives")
+            return "\n".join(text)
+        std = np.sqrt(np.maximum(np.diagonal(self.cov), 0.0))
+        text += [
+            "  R (right -> model), phi omega kappa (deg)   " + _angles_text(self.R, self.cov),
+            f"  baseline Bx By Bz (|B| = {np.linalg.norm(self.baseline):.6g})   "
+            + "  ".join(f"{b:.6f} +- {s:.2g}" for b, s in zip(self.baseline, std[:3])),
+        ]
+        if self.alternatives:
+            R, B = self.alternatives[0]
+            text += [
+                "  The object points are (nearly) coplanar: the coplanarity condition has a second solution",
+                "  that also puts every point in front of both images (Longuet-Higgins 1986); it is in",
+                f"  .alternatives[0] (sigma0 {self.alternatives_sigma0[0]:.3g}, "
+                f"this solution {float(self.sigma0):.3g}):",
+                "    phi omega kappa (deg)   " + "  ".join(f"{a:.6f}" for a in to_angles(R, degrees=True)),
+                "    baseline Bx By Bz       " + "  ".join(f"{b:.6f}" for b in B),
+                "  The two images alone cannot tell them apart: add points off the plane or a third image.",
+            ]
+        elif self.coplanar:
+            text.append("  The object points are (nearly) coplanar; the second solution of the coplanarity "
+                        "condition puts points behind an image, so this solution is unique.")
+        return "\n".join(text)
+
+
+def _per_problem(nested, depth):
+    """The per-problem lists of a nested list of batch depth ``depth``, in C order."""
+    return [a for item in nested for a in _per_problem(item, depth - 1)] if depth else [nested]
+
+
+def _angles_text(R, cov):
+    angles = to_angles(R, degrees=True)
+    try:
+        J = angles_jacobian(R)
+        std = np.degrees(np.sqrt(np.maximum(np.diagonal(J @ cov[3:, 3:] @ J.T), 0.0)))
+    except np.linalg.LinAlgError:  # gimbal lock: angles not differentiable
+        std = np.full(3, np.nan)
+    return "  ".join(f"{a:.6f} +- {s:.2g}" for a, s in zip(angles, std))
+
+
+def coplanarity(baseline, R, v1, v2):
+    """Coplanarity condition (eq. 7) and its derivatives (eq. 10, corrected).
+
+    ``baseline`` (..., 3), ``R`` (..., 3, 3), image vectors ``v1``, ``v2``
+    (..., n, 3). Returns ``F`` (..., n), ``dF/dB`` (..., n, 3), ``dF/d(a1 ...
+    c3)`` (..., n, 9), ``dF/dv1`` and ``dF/dv2`` (..., n, 3).
+    """
+    B = baseline[..., None, :]
+    X2 = np.einsum("...ij,...nj->...ni", R, v2)
+    d_B = np.cross(v1, X2)
+    F = (B * d_B).sum(axis=-1)
+    B_x_X1 = np.cross(B, v1)  # dF/dX2
+    d_R = (B_x_X1[..., :, None] * v2[..., None, :]).reshape(F.shape + (9,))
+    return F, d_B, d_R, np.cross(X2, B), np.einsum("...ji,...nj->...ni", R, B_x_X1)
+
+
+class CoplanarityModel:
+    """Observation equations (eqs. 7, 9, 10) and conditions (eqs. 11, 12) for the engine.
+
+    Unknowns ``x = (Bx, By, Bz, a1 ... c3)`` (..., 12); one observation per
+    point, ``F = 0``, with the weight ``1 / (sigma^2 |dF/d(x1, y1, x2, y2)|^2)``.
+    ``v1``, ``v2`` (..., n, 3) image vectors; ``J1``, ``J2`` (..., n, 2, 2)
+    the derivative of the corrected reduced coordinates by the measured ones
+    (None without distortion); ``sigma`` (..., n); ``base`` (...,).
+    """
+
+    title = "dependent relative orientation: coplanarity with 9 rotation elements (Lu Jue eqs. 7-12)"
+    names = NAMES
+
+    def __init__(self, v1, v2, J1, J2, sigma, base):
+        self.v1, self.v2, self.J1, self.J2, self.sigma, self.base = v1, v2, J1, J2, sigma, base
+
+    def observation_gradient(self, x):
+        """``dF / d(x1, y1, x2, y2)`` (..., n, 4) at ``x``."""
+        return self._evaluate(x)[1]
+
+    def _evaluate(self, x):
+        x = np.asarray(x, dtype=float)
+        R = x[..., 3:].reshape(x.shape[:-1] + (3, 3))
+        F, d_B, d_R, d_v1, d_v2 = coplanarity(x[..., :3], R, self.v1, self.v2)
+        g1, g2 = d_v1[..., :2], d_v2[..., :2]
+        if self.J1 is not None:
+            g1 = np.einsum("...nk,...nkl->...nl", g1, self.J1)
+        if self.J2 is not None:
+            g2 = np.einsum("...nk,...nkl->...nl", g2, self.J2)
+        return F, np.concatenate([g1, g2], axis=-1), np.concatenate([d_B, d_R], axis=-1)
+
+    def linearize(self, x):
+        F, g, A = self._evaluate(x)
+        g2 = np.maximum((g * g).sum(axis=-1), np.finfo(float).tiny)
+        return -F, A, 1.0 / (self.sigma**2 * g2)
+
+    def conditions(self, x):
+        x = np.asarray(x, dtype=float)
+        B = x[..., :3]
+        W_R, C_R = orthogonality(x[..., 3:].reshape(x.shape[:-1] + (3, 3)))
+        W = np.concatenate([((B * B).sum(axis=-1) - self.base**2)[..., None], W_R], axis=-1)
+        C = np.zeros(x.shape[:-1] + (7, 12))
+        C[..., 0, :3] = 2.0 * B
+        C[..., 1:, 3:] = C_R
+        return W, C
+
+
+# ---------------------------------------------------------------- closed-form starts
+
+
+def _conditioned(v):
+    """Hartley conditioning: points ``m = T (p, 1)``, ``p = v_xy / v_z``, centroid 0, mean distance sqrt 2."""
+    p = v[..., :2] / v[..., 2:]
+    d = p - p.mean(axis=-2)[..., None, :]
+    s = np.sqrt(2.0) / np.linalg.norm(d, axis=-1).mean(axis=-1)
+    T = np.zeros(v.shape[:-2] + (3, 3))
+    T[..., 0, 0] = T[..., 1, 1] = s
+    T[..., :2, 2] = -s[..., None] * p.mean(axis=-2)
+    T[..., 2, 2] = 1.0
+    return np.concatenate([s[..., None, None] * d, np.ones(d.shape[:-1] + (1,))], axis=-1), T
+
+
+def _null_vector(A):
+    """Right singular vector of the smallest singular value and all nine singular values."""
+    missing = 9 - A.shape[-2]
+    if missing > 0:  # fewer rows than unknowns: zero rows add the null space explicitly
+        A = np.concatenate([A, np.zeros(A.shape[:-2] + (missing, 9))], axis=-2)
+    _, sv, Vt = np.linalg.svd(A, full_matrices=False)
+    return Vt[..., -1, :].reshape(A.shape[:-2] + (3, 3)), sv
+
+
+def _essential(v1, v2):
+    """Normalised 8-point essential matrix: candidates (R, B) and the design singular values."""
+    m1, T1 = _conditioned(v1)
+    m2, T2 = _conditioned(v2)
+    # v1^T E v2 = 0 with E = [B]x R (from F = -v1^T [B]x R v2); row i: kron(m1_i, m2_i)
+    E_hat, sv = _null_vector((m1[..., :, None] * m2[..., None, :]).reshape(m1.shape[:-1] + (9,)))
+    E = np.swapaxes(T1, -1, -2) @ E_hat @ T2  # the scale of each v drops out of the condition
+    U, _, Vt = np.linalg.svd(E)
+    U = U * np.sign(np.linalg.det(U))[..., None, None]
+    Vt = Vt * np.sign(np.linalg.det(Vt))[..., None, None]
+    Ra, Rb = U @ _W @ Vt, U @ _W.T @ Vt
+    t = U[..., :, 2]
+    return np.stack([Ra, Ra, Rb, Rb], axis=-3), np.stack([t, -t, t, -t], axis=-2), sv
+
+
+def essential_candidates(v1, v2):
+    """The four relative orientations of the normalised linear 8-point essential matrix.
+
+    Parameters
+    ----------
+    v1, v2 : array_like, shape (..., n, 3)
+        Image vectors ``(x - x0, y - y0, -f)`` of the same points in the left
+        and right image (:meth:`closerange.Camera.image_vectors`), ``n >= 8``.
+
+    Returns
+    -------
+    R : ndarray, shape (..., 4, 3, 3)
+        Candidate rotations right image -> model frame.
+    baseline : ndarray, shape (..., 4, 3)
+        Candidate baselines, unit length.
+
+    Notes
+    -----
+    Hartley conditioning is applied to ``v_xy / v_z`` and undone; the
+    essential matrix ``E ~ [B]x R`` (so that ``v1^T E v2 = -F``, eq. 7) is
+    projected to two equal singular values and split into ``R = U W V^T`` or
+    ``U W^T V^T`` and ``B = +-u3``. One candidate puts the points in front of
+    both images (:func:`relative_orientation` picks it). For coplanar object
+    points the linear system has three null vectors and the candidates are
+    meaningless: use :func:`homography_candidates`.
+
+    References
+    ----------
+    Longuet-Higgins (1981), Nature 293; Hartley (1997), IEEE PAMI 19(6).
+
+    Examples
+    --------
+    >>> from closerange import Camera
+    >>> from closerange.rotation import from_angles
+    >>> cam, R = Camera(50.0), from_angles(20, 10, -30, degrees=True)
+    >>> X = np.random.default_rng(0).uniform([-4, -4, -12], [4, 4, -8], (9, 3))
+    >>> v1 = cam.image_vectors(cam.project(np.eye(3), np.zeros(3), X))
+    >>> v2 = cam.image_vectors(cam.project(R, [1.0, 0, 0], X))
+    >>> Rs, Bs = essential_candidates(v1, v2)
+    >>> Rs.shape, bool(np.min(np.abs(Rs - R).max(axis=(1, 2))) < 1e-9)
+    ((4, 3, 3), True)
+    """
+    return _essential(np.asarray(v1, dtype=float), np.asarray(v2, dtype=float))[:2]
+
+
+def _homography(v1, v2):
+    """DLT homography ``v2 ~ H v1`` (conditioned), scaled to middle singular value 1, v2 . H v1 > 0."""
+    m1, T1 = _conditioned(v1)
+    m2, T2 = _conditioned(v2)
+    z = np.zeros_like(m1)
+    rows = np.stack(
+        [np.concatenate([z, -m2[..., 2:] * m1, m2[..., 1:2] * m1], axis=-1),
+         np.concatenate([m2[..., 2:] * m1, z, -m2[..., :1] * m1], axis=-1)],
+        axis=-2,
+    )  # m2 x (H m1) = 0, two rows per point
+    H_hat, _ = _null_vector(rows.reshape(m1.shape[:-2] + (-1, 9)))
+    H = np.linalg.solve(T2, H_hat @ T1)
+    H = H / np.linalg.svd(H, compute_uv=False)[..., 1, None, None]
+    sign = np.sign(np.einsum("...ni,...ij,...nj->...", v2, H, v1))
+    return H * np.where(sign == 0, 1.0, sign)[..., None, None]
+
+
+def homography_candidates(v1, v2):
+    """The four relative orientations of a homography, for (nearly) coplanar object points.
+
+    A plane ``N^T Y1 = d`` seen from both images gives ``Y2 = (R' + T N^T / d) Y1``
+    for the camera-frame coordinates ``Y``, so ``v2 ~ H v1``; the homography
+    is estimated by the conditioned linear DLT and decomposed by the SVD
+    method of Ma et al. (2004, section 5.3.3) into four ``(R', T, N)``; in
+    the conventions here ``R = R'^T`` and ``B = -R T`` (normalised).
+
+    Parameters
+    ----------
+    v1, v2 : array_like, shape (..., n, 3)
+        Image vectors of the same points in the left and right image, ``n >= 4``.
+
+    Returns
+    -------
+    R : ndarray, shape (..., 4, 3, 3)
+    baseline : ndarray, shape (..., 4, 3)
+        Unit length (zero for a pure rotation, where the baseline is not defined).
+
+    Notes
+    -----
+    Two candidates are the mirror images of the other two (``B -> -B``, ``N ->
+    -N``) and put the points behind the images; the other two are the two
+    solutions of Longuet-Higgins (1986), in general both with every point in
+    front of both images.
+
+    References
+    ----------
+    Ma, Soatto, Kosecka, Sastry (2004), An Invitation to 3-D Vision, Springer,
+    section 5.3.3; Longuet-Higgins (1986), Proc. R. Soc. Lond. B 227.
+
+    Examples
+    --------
+    >>> from closerange import Camera
+    >>> from closerange.rotation import from_angles
+    >>> cam, R = Camera(50.0), from_angles(20, 10, -30, degrees=True)
+    >>> X = np.c_[np.random.default_rng(0).uniform(-4, 4, (6, 2)), np.full(6, -10.0)]
+    >>> v1 = cam.image_vectors(cam.project(np.eye(3), np.zeros(3), X))
+    >>> v2 = cam.image_vectors(cam.project(R, [1.0, 0, 0], X))
+    >>> Rs, Bs = homography_candidates(v1, v2)
+    >>> bool(np.min(np.abs(Rs - R).max(axis=(1, 2)) + np.abs(Bs - [1, 0, 0]).max(axis=1)) < 1e-9)
+    True
+    """
+    H = _homography(np.asarray(v1, dtype=float), np.asarray(v2, dtype=float))
+    _, S, Vt = np.linalg.svd(H)  # H^T H = V diag(s1^2, 1, s3^2) V^T
+    s1, s3 = S[..., 0] ** 2, S[..., 2] ** 2
+    a = np.sqrt(np.maximum(1.0 - s3, 0.0))[..., None]
+    b = np.sqrt(np.maximum(s1 - 1.0, 0.0))[..., None]
+    den = np.sqrt(np.maximum(s1 - s3, np.finfo(float).tiny))[..., None]
+    v_1, v_2, v_3 = Vt[..., 0, :], Vt[..., 1, :], Vt[..., 2, :]
+    Rs, Ts = [], []
+    for u in ((a * v_1 + b * v_3) / den, (a * v_1 - b * v_3) / den):
+        Hv, Hu = np.einsum("...ij,...j->...i", H, v_2), np.einsum("...ij,...j->...i", H, u)
+        U = np.stack([v_2, u, np.cross(v_2, u)], axis=-1)
+        Wm = np.stack([Hv, Hu, np.cross(Hv, Hu)], axis=-1)
+        R_right_from_left = Wm @ np.swapaxes(U, -1, -2)
+        T = np.einsum("...ij,...j->...i", H - R_right_from_left, np.cross(v_2, u))
+        R = orthonormalize(np.swapaxes(R_right_from_left, -1, -2))
+        B = -np.einsum("...ij,...j->...i", R, T)
+        B = B / np.maximum(np.linalg.norm(B, axis=-1), np.finfo(float).tiny)[..., None]
+        Rs += [R, R]
+        Ts += [B, -B]
+    return np.stack(Rs, axis=-3), np.stack(Ts, axis=-2)
+
+
+def _in_front(R, baseline, v1, v2):
+    """Triangulate (closest points of the two rays) and test image-space depth ``u_z < 0`` in both images.
+
+    The point on ray 1 is ``lambda1 v1`` with image-1 depth ``lambda1 v1_z``;
+    on ray 2 it is ``B + lambda2 R v2`` with image-2 depth ``lambda2 v2_z``.
+    ``lambda = numerator / det`` with ``det = |v1 x R v2|^2 >= 0``, so the
+    numerators carry the signs. Returns a boolean array (..., n).
+    """
+    X2 = np.einsum("...ij,...nj->...ni", R, v2)
+    B = baseline[..., None, :]
+    a, b, c = (v1 * v1).sum(-1), (v1 * X2).sum(-1), (X2 * X2).sum(-1)
+    d, e = (v1 * B).sum(-1), (X2 * B).sum(-1)
+    return ((d * c - b * e) * v1[..., 2] < 0) & ((b * d - a * e) * v2[..., 2] < 0)
+
+
+def _transfer(M, v1, v2):
+    """Residuals (..., n, 2) in mm of image-2 coordinates transferred from image 1 by ``v2 ~ M v1``."""
+    w = np.einsum("...ij,...nj->...ni", M, v1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = v2[..., 2:] * w[..., :2] / w[..., 2:] - v2[..., :2]
+    return np.where(w[..., 2:] < 0, r, np.inf)  # behind image 2: no transfer
+
+
+def _rms(r, sigma, parameters):
+    """RMS per coordinate of residuals (..., n, 2) divided by ``sigma`` (..., n), ``parameters`` estimated."""
+    r = r / np.asarray(sigma)[..., None]
+    return np.sqrt((r * r).sum(axis=(-2, -1)) / (2 * r.shape[-2] - parameters))
+
+
+# ---------------------------------------------------------------- the public function
+
+
+def relative_orientation(xy1, xy2, camera1, camera2=None, base=1.0, sigma=None, options=None):
+    """Dependent relative orientation of an image pair, without approximate values.
+
+    The closed-form start (8-point essential matrix, or a homography for
+    (nearly) coplanar points) feeds the paper's adjustment with conditions:
+    unknowns ``Bx By Bz a1 ... c3``, one coplanarity condition per point,
+    seven conditions, redundancy ``n - 5``.
+
+    Parameters
+    ----------
+    xy1, xy2 : array_like, shape (..., n, 2)
+        Measured image coordinates (mm, x right, y up) of the same ``n >= 8``
+        points in the left and right image.
+    camera1 : closerange.Camera
+        Interior orientation of the left image.
+    camera2 : closerange.Camera, optional
+        Of the right image; defaults to ``camera1``.
+    base : float or array_like (...,)
+        ``|B|``, the length of the baseline, fixing the model scale (default 1).
+    sigma : None, float or array_like (..., n)
+        Standard deviation of the image coordinates (mm), per point or for
+        all; None means 1 mm, so ``sigma0`` estimates it.
+    options : closerange.lsq.Options, optional
+        Iteration control of the engine.
+
+    Returns
+    -------
+    RelativeOrientation
+        ``R`` (..., 3, 3) right image -> model frame, ``baseline`` (..., 3),
+        ``sigma0``, ``cov``/``cofactor`` (..., 12, 12), ``residuals`` (..., n)
+        (Sampson distances, mm), ``iterations``, ``converged``,
+        ``termination``, ``adjustment``, ``coplanar``, ``alternatives``,
+        ``alternatives_sigma0``, ``summary()``.
+
+    Raises
+    ------
+    InputError
+        Wrong shapes, NaN or infinite values, fewer than 8 points, a point
+        pair given twice, ``base`` or ``sigma`` not positive, wrong types
+        (naming the point and, in a batch, the problem).
+    DegenerateGeometryError
+        Collinear image points; points explained by a rotation alone (zero
+        baseline); no solution with every point in front of both images.
+    DatumDefectError
+        If the normal equations are singular (points on a critical surface).
+
+    Notes
+    -----
+    At least 8 points are needed, for the linear start and to detect coplanar
+    points; there is no minimal (5-point) solver. The homography start alone
+    (:func:`homography_candidates`) works from 4 points. The model frame is
+    the left image's frame; in front of an image means image-space depth
+    ``u_z < 0``.
+
+    References
+    ----------
+    Lu Jue, section 3.1, eqs. 7 and 9-12 (coplanarity, corrected eq. 10,
+    conditions); Hartley (1997), IEEE PAMI 19(6) (normalised 8-point);
+    Longuet-Higgins (1986), Proc. R. Soc. Lond. B 227 (two solutions for a plane).
+
+    Examples
+    --------
+    >>> from closerange import Camera
+    >>> from closerange.rotation import from_angles, to_angles
+    >>> cam = Camera(50.0)
+    >>> X = np.random.default_rng(1).uniform([-5, -5, -20], [5, 5, -10], size=(12, 3))
+    >>> R, B = from_angles(-30, 10, 20, degrees=True), np.array([6.0, 1.0, -2.0])
+    >>> xy1 = cam.project(np.eye(3), np.zeros(3), X)
+    >>> ro = relative_orientation(xy1, cam.project(R, B, X), cam, base=np.linalg.norm(B))
+    >>> to_angles(ro.R, degrees=True).round(6).tolist(), ro.baseline.round(6).tolist()
+    ([-30.0, 10.0, 20.0], [6.0, 1.0, -2.0])
+    >>> int(ro.adjustment.redundancy), ro.alternatives
+    (7, [])
+    """
+    camera2 = camera1 if camera2 is None else camera2
+    xy1, xy2, base, sigma, options = _validate(xy1, xy2, camera1, camera2, base, sigma, options)
+    batch, n = xy1.shape[:-2], xy1.shape[-2]
+    P = int(np.prod(batch, dtype=int))
+    v1, v2 = camera1.image_vectors(xy1), camera2.image_vectors(xy2)
+    for name, v in (("xy1", v1), ("xy2", v2)):
+        centred = v[..., :2] - v[..., :2].mean(axis=-2)[..., None, :]
+        sv = np.linalg.svd(centred, compute_uv=False)
+        _raise_first(sv[..., 1] <= RANK_TOLERANCE * sv[..., 0], batch, DegenerateGeometryError,
+                     lambda where: f"the points of {name} are collinear{where}: relative orientation "
+                     "needs points spread over the image")
+    coplanar, R0, B0, r_rotation = _starts(v1, v2, camera2.f, batch)
+
+    # refine every start (one per problem, two for coplanar points) in one call of the engine
+    active = np.stack([np.ones(batch, dtype=bool), coplanar], axis=-1).reshape(-1)
+    starts = np.flatnonzero(active)
+    problem = starts // 2
+    J1, J2 = _correction_jacobian(camera1, xy1), _correction_jacobian(camera2, xy2)
+    sigma_n = np.broadcast_to(sigma, batch + (n,))
+
+    def model(k):
+        take = (lambda a: None if a is None else a.reshape((P,) + a.shape[len(batch):])[problem[k]])
+        return CoplanarityModel(take(v1), take(v2), take(J1), take(J2), take(sigma_n), take(base))
+
+    adj, front = _refine(model, R0.reshape(-1, 3, 3)[starts], B0.reshape(-1, 3)[starts] * base.reshape(P, 1)[problem],
+                         options, batch, problem)
+
+    # per problem: every point in front, converged, smallest v^T P v
+    slot = np.full(2 * P, -1)
+    slot[starts] = np.arange(len(starts))
+    slot = slot.reshape(P, 2)
+    valid = np.where(slot >= 0, (front.all(axis=-1) & np.isfinite(adj.x).all(axis=-1))[slot], False)
+    converged = np.where(slot >= 0, adj.converged[slot], False)
+    vtpv = np.where((slot >= 0) & np.isfinite(adj.vtpv[slot]), adj.vtpv[slot], np.inf)
+    best = np.lexsort((vtpv, np.where(valid, np.where(converged, 0, 1), 2)), axis=-1)[:, 0]
+    rows = np.arange(P)
+    chosen, other = slot[rows, best], slot[rows, 1 - best]
+    # a rotation alone transfers image 1 to image 2 within the noise (sqrt 2 sigma0 per coordinate)
+    pure = _rms(r_rotation, sigma, 3).reshape(P) <= ROTATION_RATIO * np.sqrt(2.0) * adj.sigma0[chosen]
+    _raise_first(pure.reshape(batch), batch, DegenerateGeometryError, lambda where: _PURE_ROTATION.format(where=where))
+    if not valid[rows, best].all():
+        p = int(np.flatnonzero(~valid[rows, best])[0])
+        k = max((k for k in slot[p] if k >= 0), key=lambda k: front[k].sum())
+        raise DegenerateGeometryError(
+            f"no solution puts every point in front of both images{_where(batch, p)}: point(s) "
+            f"{', '.join(map(str, np.flatnonzero(~front[k])[:10]))} are behind an image with the best one "
+            "(mismatched points, or points from both sides of the baseline)"
+        )
+    x, x_other = adj.x[chosen], adj.x[other]
+    distinct = (np.abs(x_other[:, 3:] - x[:, 3:]).max(axis=-1) > SAME_SOLUTION) | (
+        np.abs(x_other[:, :3] - x[:, :3]).max(axis=-1) > SAME_SOLUTION * base.reshape(P))
+    second = (other >= 0) & valid[rows, 1 - best] & converged[rows, 1 - best] & distinct
+    alternatives = np.empty(P, dtype=object)
+    alternatives_sigma0 = np.empty(P, dtype=object)
+    for p in range(P):  # at most one entry per problem
+        alternatives[p] = [(x_other[p, 3:].reshape(3, 3), x_other[p, :3])] if second[p] else []
+        alternatives_sigma0[p] = [float(adj.sigma0[other[p]])] if second[p] else []
+    chosen_adj = _take(adj, chosen, batch)
+    return RelativeOrientation(
+        R=chosen_adj.x[..., 3:].reshape(batch + (3, 3)), baseline=chosen_adj.x[..., :3],
+        sigma0=chosen_adj.sigma0, cov=chosen_adj.cov, cofactor=chosen_adj.cofactor,
+        residuals=chosen_adj.residuals * np.sqrt(chosen_adj.weights) * sigma_n,
+        iterations=chosen_adj.iterations, converged=chosen_adj.converged,
+        termination=chosen_adj.termination, adjustment=chosen_adj, coplanar=coplanar,
+        alternatives=alternatives.reshape(batch).tolist() if batch else alternatives[0],
+        alternatives_sigma0=alternatives_sigma0.reshape(batch).tolist() if batch else alternatives_sigma0[0],
+    )
+
+
+def _starts(v1, v2, f2, batch):
+    """Closed-form starts, two slots per problem: the 8-point candidate with the most points in
+    front (second slot unused), or for coplanar points the two best homography candidates.
+
+    Returns ``coplanar`` (...,), ``R`` (..., 2, 3, 3), unit ``B`` (..., 2, 3) and the image-2
+    transfer residuals (..., n, 2) of the best rotation alone (for the pure-rotation test).
+    """
+    R_e, B_e, sv = _essential(v1, v2)
+    rotation_only = orthonormalize(np.einsum("...ni,...nj->...ij", _unit(v1), _unit(v2)))
+    r_rotation = _transfer(np.swapaxes(rotation_only, -1, -2), v1, v2)
+    rms_rotation = _rms(r_rotation, 1.0, 3)
+    _raise_first(rms_rotation <= RANK_TOLERANCE * f2, batch, DegenerateGeometryError,
+                 lambda where: _PURE_ROTATION.format(where=where))
+    rms_homography = _rms(_transfer(_homography(v1, v2), v1, v2), 1.0, 8)
+    null_space_3 = (sv[..., 6] <= COPLANAR_RATIO * sv[..., 8]) | (sv[..., 6] <= RANK_TOLERANCE * sv[..., 0])
+    coplanar = null_space_3 & (rms_homography <= PLANE_RATIO * rms_rotation)
+    R_h, B_h = homography_candidates(v1, v2)
+    vv = (v1[..., None, :, :], v2[..., None, :, :])
+    rank_e = np.argsort(-_in_front(R_e, B_e, *vv).sum(axis=-1), axis=-1, kind="stable")[..., :1]
+    rank_h = np.argsort(-_in_front(R_h, B_h, *vv).sum(axis=-1), axis=-1, kind="stable")[..., :2]
+    c = coplanar[..., None]
+    R = np.where(c[..., None, None], np.take_along_axis(R_h, rank_h[..., None, None], -3),
+                 np.take_along_axis(R_e, rank_e[..., None, None], -3))
+    B = np.where(c[..., None], np.take_along_axis(B_h, rank_h[..., None], -2),
+                 np.take_along_axis(B_e, rank_e[..., None], -2))
+    return coplanar, R, B, r_rotation
+
+
+def _refine(model, R0, B0, options, batch, problem):
+    """The engine on all starts ``R0`` (k, 3, 3), ``B0`` (k, 3) at once; ``model(index)``
+    builds the observation equations of those starts. Returns the result and which
+    points each solution puts in front of both images (k, n).
+    """
+    x0 = np.concatenate([B0, R0.reshape(-1, 9)], axis=-1)
+    try:
+        adj = adjust(model(slice(None)), x0, options)
+    except DatumDefectError:
+        for k in range(len(x0)):  # error path only: name the problem at fault
+            try:
+                adjust(model(k), x0[k], options)
+            except DatumDefectError as err:
+                raise DatumDefectError(f"{err}{_where(batch, problem[k])}") from None
+        raise
+    every = model(slice(None))
+    return adj, _in_front(adj.x[:, 3:].reshape(-1, 3, 3), adj.x[:, :3], every.v1, every.v2)
+
+
+def _unit(v):
+    return v / np.linalg.norm(v, axis=-1)[..., None]
+
+
+def _correction_jacobian(camera, xy):
+    """``d corrected / d measured`` (..., n, 2, 2) by central differences, None without distortion."""
+    if camera.distortion is None:
+        return None
+    h = 1e-6 * camera.f
+    cols = [(camera.image_vectors(xy + h * e)[..., :2] - camera.image_vectors(xy - h * e)[..., :2]) / (2 * h)
+            for e in np.eye(2)]
+    return np.stack(cols, axis=-1)
+
+
+def _take(adj, index, batch):
+    """The engine's result for the starts ``index`` (one per problem), shaped to ``batch``."""
+    def pick(a):
+        a = a[index]
+        return a.reshape(batch + a.shape[1:]) if batch else a[0]
+    arrays = {f.name: getattr(adj, f.name) for f in fields(adj)}
+    return replace(adj, **{name: pick(a) for name, a in arrays.items()
+                           if isinstance(a, np.ndarray) and a.shape[:1] == (len(adj.x),)})
+
+
+def _where(batch, flat):
+    """' in problem (i, ...)' for a batch, '' for a single problem."""
+    if not batch:
+        return ""
+    index = tuple(int(i) for i in np.unravel_index(flat, batch))
+    return f" in problem {index[0] if len(index) == 1 else index}"
+
+
+def _raise_first(bad, batch, error, message):
+    """Raise ``error(message(where))`` for the first problem where ``bad`` (batch-shaped) holds."""
+    bad = np.asarray(bad)
+    if bad.any():
+        raise error(message(_where(batch, int(np.flatnonzero(bad)[0]))))
+
+
+def _validate(xy1, xy2, camera1, camera2, base, sigma, options):
+    for name, camera in (("camera1", camera1), ("camera2", camera2)):
+        if not isinstance(camera, Camera):
+            raise InputError(f"{name} must be a closerange.Camera, got {type(camera).__name__}")
+    arrays = []
+    for name, value in (("xy1", xy1), ("xy2", xy2)):
+        try:
+            a = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise InputError(f"{name} must be an array of numbers with shape (..., n, 2)") from None
+        if a.ndim < 2 or a.shape[-1] != 2:
+            raise InputError(f"{name} must have shape (..., n, 2), got {a.shape}")
+        arrays.append(a)
+    xy1, xy2 = arrays
+    if xy1.shape != xy2.shape:
+        raise InputError(f"xy1 and xy2 must have the same shape, got {xy1.shape} and {xy2.shape}")
+    batch, n = xy1.shape[:-2], xy1.shape[-2]
+    for name, a in (("xy1", xy1), ("xy2", xy2)):
+        bad = ~np.isfinite(a).all(axis=-1)
+        if bad.any():
+            flat = int(np.flatnonzero(bad)[0])
+            raise InputError(f"{name} contains NaN or infinite values at point {flat % n}{_where(batch, flat // n)}")
+    if n < MIN_POINTS:
+        raise InputError(f"relative orientation needs at least {MIN_POINTS} points in xy1 and xy2, got {n}")
+    pairs = np.concatenate([xy1, xy2], axis=-1)
+    order = np.lexsort(np.moveaxis(pairs, -1, 0)[::-1], axis=-1)
+    ordered = np.take_along_axis(pairs, order[..., None], axis=-2)
+    same = (ordered[..., 1:, :] == ordered[..., :-1, :]).all(axis=-1)
+    if same.any():
+        flat = int(np.flatnonzero(same)[0])
+        p, k = divmod(flat, n - 1)
+        i, j = sorted(order.reshape(-1, n)[p, k:k + 2])
+        raise InputError(f"points {i} and {j} are the same point pair (equal xy1 and xy2){_where(batch, p)}: "
+                         "give each point once")
+    try:
+        base = np.asarray(base, dtype=float)
+        base = np.broadcast_to(base, batch).copy() if base.ndim <= len(batch) else None
+    except (TypeError, ValueError):
+        base = None
+    if base is None or not (np.isfinite(base) & (base > 0)).all():
+        raise InputError(f"base must be a positive finite number (or one per problem), got {_short(base)}")
+    if sigma is None:
+        sigma = np.ones(())
+    else:
+        try:
+            sigma = np.broadcast_to(np.asarray(sigma, dtype=float), batch + (n,))
+        except (TypeError, ValueError):
+            raise InputError(f"sigma must be None, a number or one per point (..., {n}), "
+                             f"got shape {np.shape(sigma)}") from None
+        bad = ~(np.isfinite(sigma) & (sigma > 0))
+        if bad.any():
+            flat = int(np.flatnonzero(bad)[0])
+            raise InputError(f"sigma must be positive and finite, point {flat % n}{_where(batch, flat // n)} "
+                             f"has {sigma.reshape(-1)[flat]!r}")
+    if options is None:
+        options = Options()
+    elif not isinstance(options, Options):
+        raise InputError(f"options must be a closerange.lsq.Options, got {type(options).__name__}")
+    return xy1, xy2, base, sigma, options
+
+
+def _short(value):
+    return "an invalid value" if value is None else np.array2string(np.asarray(value), threshold=5)

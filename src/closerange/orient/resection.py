@@ -1,0 +1,726 @@
+"""Space resection without approximate values (Lu Jue, section 2).
+
+The exterior orientation of one image from known object points is solved in
+three parts, kept apart so that each can be tested alone (DESIGN.md):
+
+1. :func:`resection_start`, closed-form starts that return candidate poses
+   for any rotation, in six slots (:data:`START_SLOTS`):
+
+   * **DLT** (n >= 6): the normalised linear DLT on the calibrated image
+     rays. It uses every point, is linear with one solution and exact for
+     noise-free data; ``det > 0`` of the 3 x 4 matrix puts the points in
+     front. Used where it is determined: its two smallest singular values
+     must differ by a factor 10 (and the second must be resolved, above
+     1e-8 of the largest), which fails for coplanar points (a
+     four-dimensional null space) and for a plane plus one point (two).
+   * **homography** (planar or nearly planar points, thickness ``s3 / s1 <
+     0.05`` from the singular values of the centred object points, n >= 4):
+     the plane-induced homography from the best fitting plane to the rays,
+     decomposed into a pose. It is exact for a plane and errs by the order
+     of the thickness for a nearly planar set, well inside the convergence
+     basin. (For nearly planar sets both the DLT and the homography are
+     computed; their misfits decide which is refined.)
+   * **P3P** (n = 4 or 5, and wherever neither start above puts every point
+     in front, e.g. a plane plus one point): Grunert's quartic (Haralick et
+     al. 1994) on the most spread triple of object points, up to four
+     candidates; the other points decide between them. It is used for all
+     sets of four or five points, planar or not, because a homography from
+     four or five nearly collinear points is fragile.
+
+   Three points are rejected: they allow up to four exact solutions with
+   no redundancy to choose among them, so resection needs four points.
+   Every linear solve is Hartley-conditioned (centroid to the origin, mean
+   distance sqrt(2) or sqrt(3)) and the conditioning is undone.
+
+2. :class:`ResectionModel`, the paper's adjustment with conditions for the
+   engine :func:`closerange.lsq.adjust`: 12 unknowns ``(Xs, Ys, Zs, a1 ...
+   c3)``, two collinearity observation equations per point (eqs. 1, 4, 5)
+   and six orthogonality conditions (eqs. 3, 6).
+
+3. :func:`resection` chains them. The candidates whose start misfit
+   ``v^T P v`` is within 100 times the problem's best, or within 100 times
+   the best of those with every point in front, are refined on the engine
+   in one batched call; this drops the wrong P3P solutions and approximate
+   starts where an exact one exists. The refined candidate with the smallest ``v^T P v`` and all
+   points in front is kept. The engine raises for a whole batch when one
+   candidate's normal equations turn singular (a start that diverged); the
+   batch is then halved until that candidate is isolated and dropped.
+
+The six orthogonality conditions are those of
+:func:`closerange.rotation.orthogonality`, the independent elements of
+``R^T R = I``: eq. 3 as printed loses rank at some rotations (e.g. kappa =
+45 degrees).
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import lsq, rotation
+from ..camera import Camera, collinearity
+from ..exceptions import DatumDefectError, DegenerateGeometryError, InputError
+
+__all__ = [
+    "resection", "resection_start", "ResectionModel", "Orientation", "StartCandidates",
+    "START_SLOTS",
+]
+
+NAMES = ("Xs", "Ys", "Zs", "a1", "a2", "a3", "b1", "b2", "b3", "c1", "c2", "c3")
+MIN_POINTS = 4
+PLANAR_THICKNESS = 0.05  # s3 / s1 of the centred object points below which the homography start is used
+_COLLINEAR = 1e-10  # s2 / s1 below which the object points are collinear
+_DLT_DETERMINED = 10.0  # the DLT is determined when its two smallest singular values differ by this factor ...
+_DLT_RESOLVED = 1e-8  # ... and the second smallest exceeds this fraction of the largest
+_PRUNE = 100.0  # candidates whose start misfit exceeds this factor times the best one are not refined
+START_SLOTS = ("dlt", "homography", "p3p", "p3p", "p3p", "p3p")
+_START_NAMES = {
+    "dlt": "normalised linear DLT on the calibrated rays",
+    "homography": "plane-induced homography",
+    "p3p": "P3P (Grunert) on the most spread triple",
+}
+# the upper triangle of R^T R, in the order of eq. 3: three norms, then the products
+
+
+# --------------------------------------------------------------------------
+# the model for the engine (eqs. 1-6)
+# --------------------------------------------------------------------------
+class ResectionModel:
+    """Space resection for :func:`closerange.lsq.adjust` (Lu Jue eqs. 1-6).
+
+    Unknowns ``(Xs, Ys, Zs, a1 ... c3)``: the perspective centre (object
+    units) and the nine elements of the image-to-object rotation. Per point
+    two observation equations, the collinearity equations (eq. 1) linearised
+    with the Jacobian of eq. 5 (:func:`closerange.camera.collinearity`),
+    point by point, x then y; six orthogonality conditions
+    (:func:`closerange.rotation.orthogonality`). The observations are the measured
+    image coordinates corrected for distortion (photogrammetric model).
+    No input validation: :func:`resection` validates.
+
+    Parameters
+    ----------
+    camera : Camera
+    image_points : array_like, shape (..., n, 2)
+        Measured image coordinates (mm).
+    object_points : array_like, shape (..., n, 3)
+        Object points (m).
+    weights : array_like, shape (..., n, 2), optional
+        Weights ``1 / sigma^2`` of the image coordinates; None for unit weights.
+    """
+
+    title = "Space resection (Lu Jue sec. 2: collinearity, 9 rotation elements, 6 orthogonality conditions)"
+    names = NAMES
+
+    def __init__(self, camera, image_points, object_points, weights=None):
+        self.camera = camera
+        self.observed = camera.image_vectors(image_points)[..., :2] + (camera.x0, camera.y0)
+        self.object_points = np.asarray(object_points, dtype=float)
+        self.weights = None if weights is None else np.asarray(weights, dtype=float)
+
+    def computed(self, x):
+        """Image coordinates (..., n, 2) and depths (..., n) at the unknowns ``x`` (..., 12)."""
+        xy, _, _, depth = collinearity(self.camera, _matrix(x), x[..., :3], self.object_points)
+        return xy, depth
+
+    def linearize(self, x):
+        xy, d_center, d_R, _ = collinearity(self.camera, _matrix(x), x[..., :3], self.object_points)
+        l = self.observed - xy
+        A = np.concatenate([d_center, d_R], axis=-1)
+        shape = l.shape[:-2] + (2 * l.shape[-2],)
+        p = None if self.weights is None else np.broadcast_to(self.weights, l.shape).reshape(shape)
+        return l.reshape(shape), A.reshape(shape + (12,)), p
+
+    def conditions(self, x):
+        W, C = rotation.orthogonality(x[..., 3:].reshape(x.shape[:-1] + (3, 3)))
+        return W, np.concatenate([np.zeros(x.shape[:-1] + (6, 3)), C], axis=-1)
+
+
+def _matrix(x):
+    return x[..., 3:].reshape(x.shape[:-1] + (3, 3))
+
+
+# --------------------------------------------------------------------------
+# the result
+# --------------------------------------------------------------------------
+@dataclass
+class Orientation:
+    """Exterior orientation of one image (or a batch, leading dims ``...``).
+
+    Attributes
+    ----------
+    R : (..., 3, 3)
+        Image -> object rotation (the estimated nine elements).
+    center : (..., 3)
+        Perspective centre ``(Xs, Ys, Zs)``, object units (m).
+    sigma0 : (...)
+        A posteriori standard deviation of unit weight (mm with unit weights,
+        dimensionless when ``sigma`` was given).
+    cov : (..., 12, 12)
+        A posteriori covariance ``sigma0^2 Q`` of ``(Xs, Ys, Zs, a1 ... c3)``.
+    cofactor : (..., 12, 12)
+        Q; the a priori covariance when ``sigma`` was given.
+    residuals : (..., n, 2)
+        ``v`` = computed - observed image coordinates (mm).
+    iterations, converged, termination : (...)
+        From the engine.
+    start : (...)
+        The closed-form start of the kept solution: ``"dlt"``,
+        ``"homography"`` or ``"p3p"``.
+    adjustment : closerange.lsq.Adjustment
+        The engine's result for the kept candidate.
+    """
+
+    R: np.ndarray
+    center: np.ndarray
+    sigma0: np.ndarray
+    cov: np.ndarray
+    cofactor: np.ndarray
+    residuals: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    termination: np.ndarray
+    start: np.ndarray
+    adjustment: lsq.Adjustment
+
+    def angles(self, convention="phi-omega-kappa", degrees=False):
+        """``(phi, omega, kappa)`` of ``R``, shape (..., 3); see :mod:`closerange.rotation`."""
+        return rotation.to_angles(self.R, convention, degrees)
+
+    def eo_cov(self, convention="phi-omega-kappa", a_priori=False):
+        """Covariance (..., 6, 6) of ``(Xs, Ys, Zs, phi, omega, kappa)`` in m and rad.
+
+        Propagated from the covariance of the twelve unknowns with
+        :func:`closerange.rotation.angles_jacobian`. ``a_priori=True`` uses
+        the cofactor matrix Q (the a priori covariance when ``sigma`` was
+        given) instead of ``sigma0^2 Q``.
+        """
+        Q = self.cofactor if a_priori else self.cov
+        J = np.zeros(np.shape(self.R)[:-2] + (6, 12))
+        J[..., :3, :3] = np.eye(3)
+        J[..., 3:, 3:] = rotation.angles_jacobian(self.R, convention)
+        return J @ Q @ np.swapaxes(J, -1, -2)
+
+    def summary(self, convention="phi-omega-kappa"):
+        """The engine's summary, the start used and, for one image, the
+        exterior orientation with a posteriori standard deviations."""
+        lines = [self.adjustment.summary()]
+        start = np.asarray(self.start)
+        if start.ndim == 0:
+            lines.append(f"  start: {_START_NAMES[str(start)]}")
+            values = np.concatenate([self.center, self.angles(convention, degrees=True)])
+            std = np.sqrt(np.clip(np.diagonal(self.eo_cov(convention)), 0.0, None))
+            std[3:] = np.degrees(std[3:])
+            lines.append(f"  exterior orientation ({convention}), a posteriori std")
+            labels = ("Xs [m]", "Ys [m]", "Zs [m]", "phi [deg]", "omega [deg]", "kappa [deg]")
+            lines += [f"    {label:<14}{value:>16.6f} +- {s:.3g}" for label, value, s in zip(labels, values, std)]
+        else:
+            names, counts = np.unique(start, return_counts=True)
+            lines.append("  starts: " + ", ".join(f"{name} {count}" for name, count in zip(names, counts)))
+        return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------
+# the public functions
+# --------------------------------------------------------------------------
+def resection(xy, XYZ, camera, sigma=None, options=None):
+    """Space resection: exterior orientation from known object points, for any rotation.
+
+    Lu Jue's adjustment with conditions (section 2), started in closed form
+    (:func:`resection_start`; the module docstring says which start is used
+    when and why), so no approximate values are needed. The promising
+    candidates are refined on the engine :func:`closerange.lsq.adjust` in
+    one batched call; the one with the smallest ``v^T P v`` that has all
+    points in front of the camera is kept, and ``start`` names its origin.
+    Residuals and ``v^T P v`` refer to the distortion-corrected image
+    coordinates (photogrammetric model).
+
+    Parameters
+    ----------
+    xy : array_like, shape (..., n, 2)
+        Measured image coordinates (mm; x right, y up), n >= 4.
+    XYZ : array_like, shape (..., n, 3)
+        Object points (m). Leading batch dimensions of ``xy``, ``XYZ`` and
+        ``sigma`` broadcast; a single problem needs none.
+    camera : Camera
+        Interior orientation; distortion corrects the measured points.
+    sigma : float or array_like, shape (..., n) or (..., n, 2), optional
+        Standard deviation of the image coordinates (mm), per problem, point
+        or coordinate. None: unit weights, ``sigma0`` in mm.
+    options : closerange.lsq.Options, optional
+        Iteration control for the engine.
+
+    Returns
+    -------
+    Orientation
+        ``R`` (..., 3, 3), ``center`` (..., 3), ``sigma0``, ``cov`` and
+        ``cofactor`` (..., 12, 12) over ``(Xs, Ys, Zs, a1 ... c3)``,
+        ``residuals`` (..., n, 2), ``iterations``, ``converged``,
+        ``termination``, ``start``, ``adjustment``; methods ``angles``,
+        ``eo_cov``, ``summary``.
+
+    Raises
+    ------
+    InputError
+        Wrong shapes, NaN or infinite values, fewer than four points, sigma
+        not positive, identical object points, bad ``camera``/``options``.
+    DegenerateGeometryError
+        All object points collinear; points behind the camera in the best
+        solution (the message names them).
+    DatumDefectError
+        If the refinement of every start of a problem meets singular normal
+        equations (too few points in too narrow a field, for instance).
+
+    References
+    ----------
+    Lu Jue, Research on close-range photogrammetry with big rotation angle,
+    eqs. 1-6. R. M. Haralick et al. (1994), Review and analysis of solutions
+    of the three point perspective pose estimation problem, IJCV 13(3).
+    R. Hartley (1997), In defense of the eight-point algorithm, PAMI 19(6).
+
+    Examples
+    --------
+    Image 1 of Lu Jue's case study (f = 50 mm, centre (18, 5, 12) m,
+    phi = -30 degrees), noise-free:
+
+    >>> import closerange
+    >>> from closerange.orient.resection import resection
+    >>> camera = closerange.Camera(50.0)
+    >>> R = closerange.rotation.from_angles(-30, 0, 0, degrees=True)
+    >>> XYZ = np.array([[0, 0, 0], [10, 0, 0], [10, 10, 0], [0, 10, 0], [0, 0, 10],
+    ...                 [10, 0, 10], [10, 10, 10], [0, 10, 10], [5, 5, 11.0]])
+    >>> xy = camera.project(R, [18.0, 5.0, 12.0], XYZ)
+    >>> eo = resection(xy, XYZ, camera)
+    >>> eo.center.round(6) + 0.0, str(eo.start)
+    (array([18.,  5., 12.]), 'dlt')
+    >>> eo.angles(degrees=True).round(6) + 0.0
+    array([-30.,   0.,   0.])
+    """
+    options = _options(options)
+    image_points, object_points, weights, batch = _prepare(xy, XYZ, camera, sigma)
+    start = _start(image_points, object_points, camera)
+    problem, slot = np.nonzero(_worth_refining(start, camera, image_points, object_points, weights, batch))
+    x0 = np.concatenate([start.center[problem, slot], start.R[problem, slot].reshape(-1, 9)], axis=-1)
+    data = camera, image_points[problem], object_points[problem], None if weights is None else weights[problem]
+    refined, failed, errors = _refine(data, x0, options)
+    _, depth = ResectionModel(*data).computed(refined["x"])
+    in_front = (depth < 0).all(axis=-1) & ~failed
+    score = np.where(failed | ~np.isfinite(refined["vtpv"]), np.inf, refined["vtpv"])
+    # per problem the candidate with all points in front and the smallest v^T P v
+    order = np.lexsort((score, ~in_front, problem))
+    best = order[np.unique(problem[order], return_index=True)[1]]
+    if failed[best].any():
+        bad = int(np.flatnonzero(failed[best])[0])
+        raise DatumDefectError(f"resection{_in_problem(bad, batch)}: every closed-form start failed to refine: "
+                               f"{errors[best[bad]]}")
+    behind = depth[best] >= 0
+    if behind.any():
+        bad = int(np.flatnonzero(behind.any(axis=1))[0])
+        raise DegenerateGeometryError(
+            f"resection: object points {np.flatnonzero(behind[bad]).tolist()} lie behind the camera in the best "
+            f"solution{_in_problem(bad, batch)}; check the point numbering and the image axes (x right, y up)")
+    adjustment = dataclasses.replace(
+        refined["template"], **{name: np.asarray(refined[name][best]).reshape(batch + np.shape(refined[name])[1:])[()]
+                                for name in _PER_PROBLEM})
+    x = adjustment.x
+    return Orientation(
+        R=_matrix(x), center=x[..., :3], sigma0=adjustment.sigma0, cov=adjustment.cov,
+        cofactor=adjustment.cofactor, residuals=adjustment.residuals.reshape(batch + image_points.shape[1:]),
+        iterations=adjustment.iterations, converged=adjustment.converged, termination=adjustment.termination,
+        start=start.method[slot[best]].reshape(batch)[()], adjustment=adjustment,
+    )
+
+
+def _worth_refining(start, camera, image_points, object_points, weights, batch):
+    """Candidates (m, k) to refine: those with a start misfit v^T P v within
+    _PRUNE times the problem's best, and within _PRUNE times the best of the
+    candidates with every point in front. This drops the wrong P3P solutions
+    that the further points reject, and approximate starts where an exact one
+    exists."""
+    problem, slot = np.nonzero(start.valid)
+    model = ResectionModel(camera, image_points[problem], object_points[problem])
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        l = model.observed - model.computed(np.concatenate([start.center[problem, slot],
+                                                            start.R[problem, slot].reshape(-1, 9)], axis=-1))[0]
+        misfit = np.full(start.valid.shape, np.inf)
+        misfit[problem, slot] = np.sum(l * l if weights is None else weights[problem] * l * l, axis=(-2, -1))
+    computed = np.isfinite(misfit)
+    if not computed.any(axis=1).all():
+        bad = int(np.flatnonzero(~computed.any(axis=1))[0])
+        raise DegenerateGeometryError(f"resection: no closed-form start could be computed{_in_problem(bad, batch)}")
+    keep = np.zeros_like(computed)
+    for group in (computed, computed & start.in_front):
+        best = np.min(np.where(group, misfit, np.inf), axis=1, keepdims=True)
+        keep |= group & (misfit <= _PRUNE * best)
+    return keep
+
+
+def _refine(data, x0, options):
+    """Refine the candidates x0 (c, 12) on the engine, in one call when possible.
+
+    The engine raises for the whole batch when one problem's normal equations
+    turn singular (a wrong start that diverged): then the batch is halved until
+    the failing candidates are isolated. Returns the per-candidate fields of
+    the engine result (and a template Adjustment), the failed mask and the
+    errors of the failed candidates."""
+    camera, image_points, object_points, weights = data
+
+    def run(idx):
+        one = idx[0] if len(idx) == 1 else idx  # a single candidate runs without a batch dimension
+        model = ResectionModel(camera, image_points[one], object_points[one], None if weights is None else weights[one])
+        try:
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # a diverging start
+                return [(idx, lsq.adjust(model, x0[one], options))]
+        except DatumDefectError as error:
+            if len(idx) == 1:
+                return [(idx, error)]
+            return run(idx[: len(idx) // 2]) + run(idx[len(idx) // 2:])
+
+    parts = run(np.arange(len(x0)))
+    done = [(idx, result) for idx, result in parts if isinstance(result, lsq.Adjustment)]
+    errors = {int(idx[0]): result for idx, result in parts if not isinstance(result, lsq.Adjustment)}
+    failed = np.zeros(len(x0), dtype=bool)
+    failed[list(errors)] = True
+    if not done:
+        return {"x": x0, "vtpv": np.full(len(x0), np.inf)}, failed, errors
+    first, template = done[0]
+    fields = {"template": template}
+    for name in _PER_PROBLEM:
+        value = np.asarray(getattr(template, name))
+        trailing = value.shape if len(first) == 1 else value.shape[1:]
+        fields[name] = np.zeros((len(x0),) + trailing, dtype=value.dtype)
+        for idx, result in done:
+            fields[name][idx] = getattr(result, name)
+    fields["vtpv"] = np.where(failed, np.inf, fields["vtpv"])
+    fields["x"] = np.where(failed[:, None], x0, fields["x"])
+    return fields, failed, errors
+
+
+@dataclass
+class StartCandidates:
+    """Closed-form candidate poses of :func:`resection_start`.
+
+    Six slots per problem, in the order of :data:`START_SLOTS`: the DLT, the
+    homography, four P3P solutions. ``R`` (..., 6, 3, 3) and ``center``
+    (..., 6, 3) hold the candidates (NaN where a start was not used or has
+    no solution); ``valid`` (..., 6) marks the computed ones, ``in_front``
+    (..., 6) those with every point in front of the camera; ``method`` (6,)
+    names the start of each slot.
+    """
+
+    R: np.ndarray
+    center: np.ndarray
+    valid: np.ndarray
+    in_front: np.ndarray
+    method: np.ndarray
+
+
+def resection_start(xy, XYZ, camera):
+    """Closed-form candidate poses for space resection, without approximate values.
+
+    Which start is used when (DLT, homography, P3P) and why is in the module
+    docstring. Arguments as for :func:`resection`; validation is the same.
+
+    Returns
+    -------
+    StartCandidates
+        ``R`` (..., 6, 3, 3), ``center`` (..., 6, 3), ``valid`` and
+        ``in_front`` (..., 6), ``method`` (6,).
+
+    Examples
+    --------
+    Four coplanar points on the plane X = 0, seen by a camera looking along +X
+    (phi = 90 degrees):
+
+    >>> import closerange
+    >>> from closerange.orient.resection import resection_start
+    >>> camera = closerange.Camera(20.0)
+    >>> R = closerange.rotation.from_angles(90, 0, 0, degrees=True)
+    >>> XYZ = np.array([[0, 0, 0], [0, 4, 0], [0, 4, 3], [0, 1, 3.0]])
+    >>> start = resection_start(camera.project(R, [-10.0, 2, 1], XYZ), XYZ, camera)
+    >>> start.valid.tolist()  # no DLT for four points, P3P as well
+    [False, True, True, True, True, True]
+    >>> str(start.method[1]), start.center[1].round(9) + 0.0
+    ('homography', array([-10.,   2.,   1.]))
+    """
+    image_points, object_points, _, batch = _prepare(xy, XYZ, camera, None)
+    start = _start(image_points, object_points, camera)
+    return dataclasses.replace(start, **{
+        name: np.reshape(getattr(start, name), batch + np.shape(getattr(start, name))[1:])
+        for name in ("R", "center", "valid", "in_front")
+    })
+
+
+# --------------------------------------------------------------------------
+# closed-form starts (flat batch: image (m, n, 2), object (m, n, 3))
+# --------------------------------------------------------------------------
+def _start(image_points, object_points, camera):
+    """StartCandidates of the flat batch: R (m, 6, 3, 3), center (m, 6, 3), ..."""
+    m_count, n = image_points.shape[:2]
+    rays = camera.image_vectors(image_points)[..., :2] / camera.f  # ray direction (x, y, -1)
+    centred = object_points - object_points.mean(axis=1, keepdims=True)
+    _, sv, Vt = np.linalg.svd(centred, full_matrices=False)
+    planar = sv[:, 2] < PLANAR_THICKNESS * sv[:, 0]
+    R = np.full((m_count, len(START_SLOTS), 3, 3), np.nan)
+    center = np.full((m_count, len(START_SLOTS), 3), np.nan)
+    if n >= 6:
+        R[:, 0], center[:, 0], determined = _start_dlt(rays, object_points)
+        R[~determined, 0] = np.nan  # coplanar points, a plane plus one point
+    if planar.any():
+        R[planar, 1], center[planar, 1] = _start_homography(rays[planar], object_points[planar], Vt[planar])
+    p3p = (n < 6) | ~_in_front(R[:, :2], center[:, :2], object_points).any(axis=1)
+    if p3p.any():
+        R[p3p, 2:], center[p3p, 2:] = _start_p3p(rays[p3p], object_points[p3p])
+    valid = np.isfinite(R).all(axis=(-2, -1)) & np.isfinite(center).all(axis=-1)
+    return StartCandidates(R=R, center=center, valid=valid, in_front=valid & _in_front(R, center, object_points),
+                           method=np.array(START_SLOTS))
+
+
+def _in_front(R, center, object_points):
+    """All points in front (depth u_z < 0) of each candidate (m, k)."""
+    with np.errstate(invalid="ignore"):
+        depth = np.einsum("mki,mkni->mkn", R[..., :, 2], object_points[:, None] - center[..., None, :])
+    return (depth < 0).all(axis=-1)
+
+
+def _conditioning(points):
+    """Hartley conditioning of (m, n, d) points: (conditioned points, T (m, d+1, d+1))."""
+    d = points.shape[-1]
+    mean = points.mean(axis=1)
+    scale = np.sqrt(d) / np.linalg.norm(points - mean[:, None], axis=-1).mean(axis=1)
+    T = np.zeros((len(points), d + 1, d + 1))
+    T[:, :d, :d] = scale[:, None, None] * np.eye(d)
+    T[:, :d, d] = -scale[:, None] * mean
+    T[:, d, d] = 1.0
+    return (points - mean[:, None]) * scale[:, None, None], T
+
+
+def _linear_dlt(source, target):
+    """Normalised linear DLT: (target, 1) ~ P (source, 1), P (m, 3, d+1), and the
+    singular values of the conditioned design matrix."""
+    s, Ts = _conditioning(source)
+    t, Tt = _conditioning(target)
+    sh = np.concatenate([s, np.ones(s.shape[:-1] + (1,))], axis=-1)
+    zero = np.zeros_like(sh)
+    rows_x = np.concatenate([sh, zero, -t[..., :1] * sh], axis=-1)
+    rows_y = np.concatenate([zero, sh, -t[..., 1:] * sh], axis=-1)
+    design = np.stack([rows_x, rows_y], axis=-2).reshape(len(s), -1, 3 * sh.shape[-1])
+    _, sv, Vt = np.linalg.svd(design, full_matrices=design.shape[-2] < design.shape[-1])
+    P = Vt[:, -1].reshape(len(s), 3, -1)
+    return np.linalg.solve(Tt, P) @ Ts, sv
+
+
+def _start_dlt(rays, object_points):
+    """Linear DLT on the calibrated rays (x, y, -1) ~ R^T (X - C)."""
+    P, sv = _linear_dlt(object_points, rays)
+    P[:, 2] *= -1.0  # third ray component is -1
+    P *= np.sign(np.linalg.det(P[:, :, :3]))[:, None, None]  # P = s [R^T | -R^T C] with s > 0
+    R = np.swapaxes(rotation.orthonormalize(P[:, :, :3]), -1, -2)
+    # the centre is the null vector of P: cofactors, finite even where P[:, :3] is singular
+    null = np.stack([(-1) ** j * np.linalg.det(np.delete(P, j, axis=-1)) for j in range(4)], axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        center = null[:, :3] / null[:, 3:]
+    determined = (sv[:, -2] > _DLT_DETERMINED * sv[:, -1]) & (sv[:, -2] > _DLT_RESOLVED * sv[:, 0])
+    return R, center, determined
+
+
+def _start_homography(rays, object_points, Vt):
+    """Plane-induced homography (x, y, -1) ~ s [R^T e1, R^T e2, R^T (Xc - C)] (u, v, 1)."""
+    mean = object_points.mean(axis=1)
+    E = np.stack([Vt[:, 0], Vt[:, 1], np.cross(Vt[:, 0], Vt[:, 1])], axis=-1)  # plane axes as columns
+    plane = np.einsum("mni,mij->mnj", object_points - mean[:, None], E[..., :2])
+    H, _ = _linear_dlt(plane, rays)
+    H[:, 2] *= -1.0
+    ray3 = np.concatenate([rays, -np.ones(rays.shape[:-1] + (1,))], axis=-1)
+    plane3 = np.concatenate([plane, np.ones(plane.shape[:-1] + (1,))], axis=-1)
+    H *= np.sign(np.einsum("mni,mij,mnj->m", ray3, H, plane3))[:, None, None]  # positive depth factors
+    h1, h2, h3 = H[..., 0], H[..., 1], H[..., 2]
+    s = 0.5 * (np.linalg.norm(h1, axis=-1) + np.linalg.norm(h2, axis=-1))[:, None]
+    R_image_from_plane = rotation.orthonormalize(np.stack([h1 / s, h2 / s, np.cross(h1, h2) / s**2], axis=-1))
+    R = E @ np.swapaxes(R_image_from_plane, -1, -2)
+    return R, mean - np.einsum("mij,mj->mi", R, h3 / s)
+
+
+def _start_p3p(rays, object_points):
+    """P3P (Grunert's quartic, Haralick et al. 1994) on the most spread triple: (m, 4) candidates."""
+    idx = _spread_triple(object_points)
+    P = np.take_along_axis(object_points, idx[..., None], axis=1)  # (m, 3, 3)
+    j = np.concatenate([np.take_along_axis(rays, idx[..., None], axis=1), -np.ones(idx.shape + (1,))], axis=-1)
+    j = j / np.linalg.norm(j, axis=-1, keepdims=True)  # unit rays in the image frame
+    a2 = np.sum((P[:, 1] - P[:, 2]) ** 2, axis=-1)
+    b2 = np.sum((P[:, 0] - P[:, 2]) ** 2, axis=-1)
+    c2 = np.sum((P[:, 0] - P[:, 1]) ** 2, axis=-1)
+    ca = np.einsum("mi,mi->m", j[:, 1], j[:, 2])
+    cb = np.einsum("mi,mi->m", j[:, 0], j[:, 2])
+    cg = np.einsum("mi,mi->m", j[:, 0], j[:, 1])
+    q, p = (a2 - c2) / b2, (a2 + c2) / b2
+    coefficients = np.stack([
+        (q - 1) ** 2 - 4 * c2 / b2 * ca**2,
+        4 * (q * (1 - q) * cb - (1 - p) * ca * cg + 2 * c2 / b2 * ca**2 * cb),
+        2 * (q**2 - 1 + 2 * q**2 * cb**2 + 2 * (b2 - c2) / b2 * ca**2 - 4 * p * ca * cb * cg
+             + 2 * (b2 - a2) / b2 * cg**2),
+        4 * (-q * (1 + q) * cb + 2 * a2 / b2 * cg**2 * cb - (1 - p) * ca * cg),
+        (1 + q) ** 2 - 4 * a2 / b2 * cg**2,
+    ], axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v = _quartic_roots(coefficients)  # v = s3 / s1, (m, 4)
+        s1 = np.sqrt(b2[:, None] / (1 + v**2 - 2 * v * cb[:, None]))
+        s3 = v * s1
+        # s2 from the law of cosines in triangle (1, 2); of its two roots keep the one that fits side a
+        root = np.sqrt(np.clip(c2[:, None] - s1**2 * (1 - cg[:, None] ** 2), 0.0, None))
+        s2 = s1[..., None] * cg[:, None, None] + np.stack([root, -root], axis=-1)
+        misfit = np.abs(s2**2 + s3[..., None] ** 2 - 2 * s2 * s3[..., None] * ca[:, None, None] - a2[:, None, None])
+        s2 = np.take_along_axis(s2, np.argmin(np.where(s2 > 0, misfit, np.inf), axis=-1)[..., None], -1)[..., 0]
+        depths = np.stack([s1, s2, s3], axis=-1)  # (m, 4, 3)
+        ok = (v > 0) & (s2 > 0) & np.isfinite(depths).all(axis=-1)
+    Q = np.where(ok[..., None, None], depths[..., None] * j[:, None], np.nan)  # points in the image frame
+    return _absolute_orientation(Q, P[:, None])
+
+
+def _quartic_roots(coefficients):
+    """Real parts of the four roots of a0 v^4 + ... + a4, batched (companion matrices).
+
+    The polynomial is solved in v or in 1/v, whichever has the larger
+    leading coefficient, so the companion matrix stays finite."""
+    reverse = np.abs(coefficients[:, 0]) < np.abs(coefficients[:, 4])
+    c = np.where(reverse[:, None], coefficients[:, ::-1], coefficients)
+    companion = np.zeros((len(c), 4, 4))
+    companion[:, 0] = -c[:, 1:] / c[:, :1]
+    companion[:, 1:, :3] = np.eye(3)
+    companion[~np.isfinite(companion).all(axis=(-2, -1))] = 0.0
+    roots = np.linalg.eigvals(companion).real
+    with np.errstate(divide="ignore"):
+        return np.where(reverse[:, None], 1.0 / roots, roots)
+
+
+def _spread_triple(object_points):
+    """Indices (m, 3) of a well spread triple: far from the centroid, far from it, largest triangle."""
+    def farthest(d):
+        return np.argmax(np.linalg.norm(d, axis=-1), axis=1)
+
+    rows = np.arange(len(object_points))
+    i = farthest(object_points - object_points.mean(axis=1, keepdims=True))
+    j = farthest(object_points - object_points[rows, i][:, None])
+    k = farthest(np.cross(object_points - object_points[rows, i][:, None],
+                          (object_points[rows, j] - object_points[rows, i])[:, None]))
+    return np.stack([i, j, k], axis=-1)
+
+
+def _absolute_orientation(Q, P):
+    """Rotation and centre with P_i = C + R Q_i (least squares, Kabsch): Q, P (..., 3, 3) points."""
+    Qm, Pm = Q.mean(axis=-2), P.mean(axis=-2)
+    M = np.einsum("...ni,...nj->...ij", P - Pm[..., None, :], Q - Qm[..., None, :])
+    bad = ~np.isfinite(M).all(axis=(-2, -1))
+    R = rotation.orthonormalize(np.where(bad[..., None, None], np.eye(3), M))
+    R = np.where(bad[..., None, None], np.nan, R)
+    return R, Pm - np.einsum("...ij,...j->...i", R, Qm)
+
+
+# --------------------------------------------------------------------------
+# validation and selection
+# --------------------------------------------------------------------------
+def _options(options):
+    if options is None:
+        return lsq.Options()
+    if not isinstance(options, lsq.Options):
+        raise InputError(f"options must be a closerange.lsq.Options or None, got {type(options).__name__}")
+    return options
+
+
+def _in_problem(index, batch):
+    """' in problem i' for a flat index into the batch shape (empty for one problem)."""
+    if not batch:
+        return ""
+    where = np.unravel_index(index, batch)
+    return f" in problem {int(where[0])}" if len(batch) == 1 else f" in problem {tuple(int(w) for w in where)}"
+
+
+def _points(a, name, k):
+    try:
+        a = np.asarray(a, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be an array of numbers with shape (..., n, {k})") from None
+    if a.ndim < 2 or a.shape[-1] != k:
+        raise InputError(f"{name} must have shape (..., n, {k}), got {a.shape}")
+    bad = ~np.isfinite(a).all(axis=-1)
+    if bad.any():
+        at = np.argwhere(bad)[0]
+        batch = a.shape[:-2]
+        where = _in_problem(int(np.ravel_multi_index(at[:-1], batch)) if batch else 0, batch)
+        raise InputError(f"{name} contains NaN or infinite values at point {at[-1]}{where}")
+    return a
+
+
+def _sigma(sigma, n):
+    """sigma as (..., n, 2)-broadcastable array of positive numbers."""
+    try:
+        s = np.asarray(sigma, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError("sigma must be a number or an array of numbers") from None
+    if s.ndim >= 2 and s.shape[-2:] == (n, 2):
+        pass
+    elif s.ndim >= 1 and s.shape[-1] == n:
+        s = s[..., None]
+    elif s.ndim > 0:
+        raise InputError(f"sigma must be a scalar or have shape (..., n) or (..., n, 2) with n = {n}, got {s.shape}")
+    bad = ~(np.isfinite(s) & (s > 0))
+    if bad.any():
+        if s.ndim == 0:
+            raise InputError(f"sigma must be a positive finite number, got {float(s)!r}")
+        at = np.argwhere(bad)[0]
+        batch = s.shape[:-2]
+        where = _in_problem(int(np.ravel_multi_index(at[:-2], batch)) if batch else 0, batch)
+        raise InputError(f"sigma must be positive and finite; point {at[-2]} has {float(s[tuple(at)])!r}{where}")
+    return s
+
+
+def _prepare(xy, XYZ, camera, sigma):
+    """Validated, broadcast and flattened (image (m, n, 2), object (m, n, 3), weights (m, n, 2) or None, batch)."""
+    if not isinstance(camera, Camera):
+        raise InputError(f"camera must be a closerange.Camera, got {type(camera).__name__}")
+    xy = _points(xy, "xy", 2)
+    XYZ = _points(XYZ, "XYZ", 3)
+    n = xy.shape[-2]
+    if XYZ.shape[-2] != n:
+        raise InputError(f"xy and XYZ must hold the same number of points, got {n} and {XYZ.shape[-2]}")
+    if n < MIN_POINTS:
+        raise InputError(f"resection needs at least {MIN_POINTS} points, got {n} "
+                         "(three points allow up to four exact solutions)")
+    s = None if sigma is None else _sigma(sigma, n)
+    shapes = [xy.shape[:-2], XYZ.shape[:-2]] + ([] if s is None else [s.shape[:-2]])
+    try:
+        batch = np.broadcast_shapes(*shapes)
+    except ValueError:
+        raise InputError("the batch dimensions of " + ", ".join(
+            f"{name} {shape}" for name, shape in zip(("xy", "XYZ", "sigma"), shapes)) + " do not broadcast") from None
+    if 0 in batch:
+        raise InputError(f"xy and XYZ hold no problem: the batch shape is {batch}")
+    _check_object_points(XYZ)
+    image_points = np.broadcast_to(xy, batch + (n, 2)).reshape(-1, n, 2)
+    object_points = np.broadcast_to(XYZ, batch + (n, 3)).reshape(-1, n, 3)
+    weights = None if s is None else np.broadcast_to(1.0 / s**2, batch + (n, 2)).reshape(-1, n, 2)
+    return image_points, object_points, weights, batch
+
+
+def _check_object_points(XYZ):
+    """Identical points (InputError) and collinear sets (DegenerateGeometryError), per problem of XYZ."""
+    n = XYZ.shape[-2]
+    flat = XYZ.reshape(-1, n, 3)
+    order = np.lexsort((flat[..., 2], flat[..., 1], flat[..., 0]), axis=-1)
+    ordered = np.take_along_axis(flat, order[..., None], axis=1)
+    same = (ordered[:, 1:] == ordered[:, :-1]).all(axis=-1)
+    if same.any():
+        problem, i = np.argwhere(same)[0]
+        p, q = sorted((int(order[problem, i]), int(order[problem, i + 1])))
+        raise InputError(f"XYZ: object points {p} and {q} are identical{_in_problem(problem, XYZ.shape[:-2])}; "
+                         "give each point once")
+    sv = np.linalg.svd(flat - flat.mean(axis=1, keepdims=True), compute_uv=False)
+    collinear = sv[:, 1] <= _COLLINEAR * sv[:, 0]
+    if collinear.any():
+        problem = int(np.flatnonzero(collinear)[0])
+        raise DegenerateGeometryError(f"XYZ: all object points are collinear{_in_problem(problem, XYZ.shape[:-2])}; "
+                                      "the rotation about their line is not determined")
+
+
+_PER_PROBLEM = ("x", "residuals", "weights", "vtpv", "n_observations", "redundancy", "sigma0", "cofactor",
+                "iterations", "converged", "last_correction")
