@@ -163,3 +163,16 @@ def test_summary_and_statistics_are_consistent():
 def test_bad_options(kwargs):
     with pytest.raises(InputError):
         Options(**kwargs)
+
+
+def test_singular_problems_of_a_batch_can_be_flagged_instead():
+    A = np.repeat(RNG.normal(size=(1, 8, 3)), 4, axis=0)
+    A[1, :, 0] = 0.0  # problem 1 cannot determine x0
+    y = RNG.normal(size=(4, 8))
+    res = adjust(Linear(A, y), np.zeros((4, 3)), raise_singular=False)
+    np.testing.assert_array_equal(res.singular, [False, True, False, False])
+    np.testing.assert_array_equal(res.converged, [True, False, True, True])
+    assert "singular normal equations" in res.termination[1]
+    assert np.isnan(res.cofactor[1]).all() and np.isfinite(res.cofactor[[0, 2, 3]]).all()
+    for k in (0, 2, 3):
+        np.testing.assert_allclose(res.x[k], adjust(Linear(A[k], y[k]), np.zeros(3)).x, rtol=1e-12)

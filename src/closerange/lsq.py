@@ -89,8 +89,9 @@ class Adjustment:
     ``weights`` p; ``vtpv``; ``n_observations``, ``n_unknowns``,
     ``n_conditions``, ``redundancy``; ``sigma0`` (a posteriori, in the unit
     of ``sqrt(p) v``); ``cofactor`` Q; ``iterations``; ``converged``;
-    ``last_correction`` (|dx| of the last step); ``termination`` (text,
-    made on request).
+    ``last_correction`` (|dx| of the last step); ``singular`` (problems
+    stopped on singular normal equations, with ``raise_singular=False``);
+    ``termination`` (text, made on request).
     """
 
     title: str
@@ -108,6 +109,7 @@ class Adjustment:
     iterations: np.ndarray
     converged: np.ndarray
     last_correction: np.ndarray
+    singular: np.ndarray
     options: Options = field(default_factory=Options)
 
     @property
@@ -115,14 +117,16 @@ class Adjustment:
         """Why the iteration stopped, as the measured value against its threshold."""
         tol, limit = self.options.step_tolerance, self.options.max_iterations
 
-        def text(converged, last):
+        def text(converged, last, singular):
+            if singular:
+                return "stopped: singular normal equations (a datum defect or a diverged start)"
             if converged:
                 return f"converged: |dx| = {last:.2g} <= {tol:g} (|x| + {tol:g})"
             return f"not converged after {limit} iterations: last |dx| = {last:.2g}"
 
         if np.ndim(self.converged) == 0:
-            return text(bool(self.converged), float(self.last_correction))
-        return np.vectorize(text, otypes=[object])(self.converged, self.last_correction)
+            return text(bool(self.converged), float(self.last_correction), bool(self.singular))
+        return np.vectorize(text, otypes=[object])(self.converged, self.last_correction, self.singular)
 
     @property
     def cov(self):
@@ -187,16 +191,20 @@ def redundancy_sigma0(vtpv, n_observations, n_unknowns, n_conditions):
     return r, sigma0
 
 
-def adjust(model, x0, options=Options()):
+def adjust(model, x0, options=Options(), raise_singular=True):
     """Iterate the adjustment with conditions from ``x0`` (shape ``(..., u)``).
 
     See the module docstring for the model, the statistics and batching.
+    With ``raise_singular=False`` a problem of a batch whose normal equations
+    turn singular (e.g. a wrong start that diverged) is stopped and flagged in
+    ``singular`` instead, and the others go on.
 
     Raises
     ------
     DatumDefectError
-        If the bordered normal equations are singular; the message names the
-        unknowns (and, in a batch, the problem) at fault.
+        If the bordered normal equations are singular (and
+        ``raise_singular``); the message names the unknowns (and, in a
+        batch, the problem) at fault.
 
     Examples
     --------
@@ -220,24 +228,27 @@ def adjust(model, x0, options=Options()):
     batch = x.shape[:-1]
     iterations = np.zeros(batch, dtype=int)
     converged = np.zeros(batch, dtype=bool)
+    singular = np.zeros(batch, dtype=bool)
     last = np.full(batch, np.nan)
     tol = options.step_tolerance
     for it in range(options.max_iterations + 1):
-        l, A, p, W, C = _linearize(model, x)
-        if it == options.max_iterations or converged.all():
+        with np.errstate(all="ignore"):  # a diverging problem of a batch must not stop the others
+            l, A, p, W, C = _linearize(model, x)
+        if it == options.max_iterations or (converged | singular).all():
             break
-        dx = _solve(model, A, p, l, W, C)[0]
-        finite = np.isfinite(dx).all(axis=-1)
-        dx = np.where((converged | ~finite)[..., None], 0.0, dx)
+        dx, _, bad = _solve(model, A, p, l, W, C, raise_singular)
+        bad = bad | ~np.isfinite(dx).all(axis=-1)
+        singular = singular | (bad & ~converged)
+        dx = np.where((converged | singular)[..., None], 0.0, dx)
         x = x + dx
         step = np.linalg.norm(dx, axis=-1)
-        active = ~converged & finite
+        active = ~converged & ~singular
         last = np.where(active, step, last)
         iterations = iterations + active
         converged = converged | (active & (step <= tol * (np.linalg.norm(x, axis=-1) + tol)))
-        if not np.isfinite(x).all():
-            break
-    _, Q = _solve(model, A, p, l, W, C, inverse=True)
+    _, Q, bad = _solve(model, A, p, l, W, C, raise_singular, inverse=True)
+    singular = singular | bad
+    converged = converged & ~singular
     Q = np.broadcast_to(Q, batch + (u, u))  # a Jacobian shared by the batch gives one Q
     w = np.ones_like(l) if p is None else np.broadcast_to(p, l.shape)
     v = -l
@@ -248,7 +259,8 @@ def adjust(model, x0, options=Options()):
     return Adjustment(
         title=model.title, names=tuple(model.names), x=x, residuals=v, weights=w, vtpv=vtpv,
         n_observations=n, n_unknowns=u, n_conditions=c, redundancy=r, sigma0=sigma0,
-        cofactor=Q, iterations=iterations, converged=converged, last_correction=last, options=options,
+        cofactor=Q, iterations=iterations, converged=converged, last_correction=last,
+        singular=singular if batch else singular[()], options=options,
     )
 
 
@@ -259,8 +271,8 @@ def _linearize(model, x):
     return l, A, p, W, C
 
 
-def _solve(model, A, p, l, W, C, inverse=False):
-    """One bordered solve, equilibrated; returns (dx, Q or None)."""
+def _solve(model, A, p, l, W, C, raise_singular, inverse=False):
+    """One bordered solve, equilibrated; returns (dx, Q or None, singular mask)."""
     Ap = A if p is None else A * p[..., None]
     N = np.einsum("...ni,...nj->...ij", Ap, A)
     g = np.einsum("...ni,...n->...i", Ap, l)
@@ -280,54 +292,67 @@ def _solve(model, A, p, l, W, C, inverse=False):
         e = 1.0 / np.where(e > 0, e, 1.0)
         Cd = Cd * e[..., :, None]
         c = C.shape[-2]
-        M = np.zeros(N.shape[:-2] + (u + c, u + c))
+        M = np.zeros(np.broadcast_shapes(N.shape[:-2], Cd.shape[:-2]) + (u + c, u + c))
         M[..., :u, :u] = N * d[..., :, None] * d[..., None, :]
         M[..., :u, u:] = np.swapaxes(Cd, -1, -2)
         M[..., u:, :u] = Cd
-        rhs = np.concatenate([g * d, -W * e], axis=-1)
-        s = np.concatenate([d, e], axis=-1)
-    try:
-        if inverse:
-            Minv = np.linalg.inv(M)
-            sol = np.einsum("...ij,...j->...i", Minv, rhs)
-        else:
-            sol = np.linalg.solve(M, rhs[..., None])[..., 0]
-    except np.linalg.LinAlgError:
-        _raise_defect(model, M, u)
-    if not np.isfinite(sol).all():
-        _raise_defect(model, M, u)
-    dx = (sol * s)[..., :u]
+        rhs = _concatenate(g * d, -W * e)
+        s = _concatenate(d, e)
+    bad = np.zeros(M.shape[:-2], dtype=bool)
+    for attempt in range(2):  # the second attempt replaces the singular problems by identities
+        try:
+            with np.errstate(all="ignore"):
+                Minv = np.linalg.inv(M) if inverse else None
+                sol = Minv @ rhs[..., None] if inverse else np.linalg.solve(M, rhs[..., None])
+            sol = sol[..., 0]
+            if inverse:
+                # reciprocal condition number in the 1-norm, for near-singular systems
+                rcond = 1.0 / (np.abs(M).sum(axis=-2).max(axis=-1) * np.abs(Minv).sum(axis=-2).max(axis=-1))
+                bad = bad | ~(rcond >= 1e3 * np.finfo(float).eps)
+            bad = bad | ~np.isfinite(sol).all(axis=-1)
+        except np.linalg.LinAlgError:
+            bad = bad | _singular_mask(M)
+        if not bad.any():
+            break
+        if raise_singular:
+            _raise_defect(model, M, u)
+        if attempt == 1:
+            break
+        M = np.where(bad[..., None, None], np.eye(M.shape[-1]), M)
+        rhs = np.where(bad[..., None], 0.0, rhs)
+    dx = np.where(bad[..., None], 0.0, (sol * s)[..., :u])
     if not inverse:
-        return dx, None
-    # reciprocal condition number in the 1-norm, for near-singular systems
-    rcond = 1.0 / (np.abs(M).sum(axis=-2).max(axis=-1) * np.abs(Minv).sum(axis=-2).max(axis=-1))
-    if np.any(rcond < 1e3 * np.finfo(float).eps):
-        _raise_defect(model, M, u)
+        return dx, None, bad
     Q = Minv[..., :u, :u] * d[..., :, None] * d[..., None, :]
-    return dx, Q
+    return dx, np.where(bad[..., None, None], np.nan, Q), bad
+
+
+def _concatenate(a, b):
+    """Concatenate along the last axis, broadcasting the batch dimensions."""
+    batch = np.broadcast_shapes(a.shape[:-1], b.shape[:-1])
+    return np.concatenate([np.broadcast_to(a, batch + a.shape[-1:]), np.broadcast_to(b, batch + b.shape[-1:])], axis=-1)
+
+
+def _singular_mask(M):
+    """Problems whose matrix is not finite or numerically singular (batched SVD)."""
+    finite = np.isfinite(M).all(axis=(-2, -1))
+    sv = np.linalg.svd(np.where(finite[..., None, None], M, 0.0), compute_uv=False)
+    return ~finite | (sv[..., -1] <= 1e3 * np.finfo(float).eps * sv[..., 0])
 
 
 def _raise_defect(model, M, u):
-    """Name the unknowns spanning the (numerical) null space of M."""
+    """Name the unknowns spanning the (numerical) null space of the first singular M."""
     batch = M.shape[:-2]
-    Mf = M.reshape((-1,) + M.shape[-2:])
-    bad = None
-    for b in range(Mf.shape[0]):  # only on the error path
-        if not np.isfinite(Mf[b]).all():
-            bad = (b, None)
-            break
-        U, sv, Vt = np.linalg.svd(Mf[b])
-        if sv[-1] <= 1e3 * np.finfo(float).eps * sv[0]:
-            bad = (b, Vt[-1, :u])
-            break
-    if not batch or bad is None:
+    bad = np.flatnonzero(_singular_mask(M).reshape(-1))
+    if not batch or not bad.size:
         where = ""
     else:
         index = tuple(int(i) for i in np.unravel_index(bad[0], batch))
         where = f" in problem {index[0] if len(index) == 1 else index}"
-    if bad is None or bad[1] is None:
+    Mb = M.reshape((-1,) + M.shape[-2:])[bad[0] if bad.size else 0]
+    if not np.isfinite(Mb).all():
         raise DatumDefectError(f"{model.title}: the normal equations are singular or not finite{where}")
-    vec = np.abs(bad[1])
+    vec = np.abs(np.linalg.svd(Mb)[2][-1, :u])
     names = [model.names[i] for i in np.flatnonzero(vec > 0.1 * vec.max())]
     raise DatumDefectError(
         f"{model.title}: the normal equations are singular{where}; "

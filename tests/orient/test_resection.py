@@ -221,14 +221,15 @@ def test_noisy_problems_reach_the_minimum_next_to_the_truth(n, half_fov):
 
 
 def test_a_candidate_with_singular_normal_equations_does_not_fail_the_batch():
-    """The engine raises for a whole batch; the refinement isolates the failing candidate (here a start
-    with R = 0, whose orthogonality conditions have no rank) and keeps the others."""
+    """The engine flags the failing candidate (here a start with R = 0, whose orthogonality
+    conditions have no rank) and refines the others."""
     xy, XYZ, R, centers = random_problems(45, 10, 40, [("volume", 5)])
     x0 = np.concatenate([centers, R.reshape(-1, 9)], axis=-1)
     x0[3, 3:] = 0.0
-    fields, failed, errors = _refine((CAMERA, xy, XYZ, None), x0, lsq.Options())
-    assert failed.tolist() == [False, False, False, True, False] and isinstance(errors[3], DatumDefectError)
-    assert np.abs(fields["x"][~failed] - x0[~failed]).max() < 1e-9 and np.isinf(fields["vtpv"][3])
+    refined = _refine((CAMERA, xy, XYZ, None), x0, lsq.Options())
+    failed = refined.singular
+    assert failed.tolist() == [False, False, False, True, False]
+    assert np.abs(refined.x[~failed] - x0[~failed]).max() < 1e-9
     # a problem where no start can be refined is named
     xy[1] = xy[1, 0]  # all image points at one place
     with pytest.raises(DatumDefectError, match="resection in problem 1: every closed-form start failed to refine"):

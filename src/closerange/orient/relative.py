@@ -626,16 +626,12 @@ def _refine(model, R0, B0, options, batch, problem):
     points each solution puts in front of both images (k, n).
     """
     x0 = np.concatenate([B0, R0.reshape(-1, 9)], axis=-1)
-    try:
-        adj = adjust(model(slice(None)), x0, options)
-    except DatumDefectError:
-        for k in range(len(x0)):  # error path only: name the problem at fault
-            try:
-                adjust(model(k), x0[k], options)
-            except DatumDefectError as err:
-                raise DatumDefectError(f"{err}{_where(batch, problem[k])}") from None
-        raise
     every = model(slice(None))
+    adj = adjust(every, x0, options, raise_singular=False)
+    if adj.singular.any():
+        k = int(np.flatnonzero(adj.singular)[0])
+        raise DatumDefectError(f"relative orientation{_where(batch, problem[k])}: the normal equations are "
+                               "singular (the points do not determine the orientation)")
     return adj, _in_front(adj.x[:, 3:].reshape(-1, 3, 3), adj.x[:, :3], every.v1, every.v2)
 
 

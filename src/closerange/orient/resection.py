@@ -42,9 +42,8 @@ three parts, kept apart so that each can be tested alone (DESIGN.md):
    the best of those with every point in front, are refined on the engine
    in one batched call; this drops the wrong P3P solutions and approximate
    starts where an exact one exists. The refined candidate with the smallest ``v^T P v`` and all
-   points in front is kept. The engine raises for a whole batch when one
-   candidate's normal equations turn singular (a start that diverged); the
-   batch is then halved until that candidate is isolated and dropped.
+   points in front is kept. A candidate whose normal equations turn singular
+   (a start that diverged) is flagged by the engine and dropped.
 
 The six orthogonality conditions are those of
 :func:`closerange.rotation.orthogonality`, the independent elements of
@@ -302,17 +301,19 @@ def resection(xy, XYZ, camera, sigma=None, options=None):
     problem, slot = np.nonzero(_worth_refining(start, camera, image_points, object_points, weights, batch))
     x0 = np.concatenate([start.center[problem, slot], start.R[problem, slot].reshape(-1, 9)], axis=-1)
     data = camera, image_points[problem], object_points[problem], None if weights is None else weights[problem]
-    refined, failed, errors = _refine(data, x0, options)
-    _, depth = ResectionModel(*data).computed(refined["x"])
+    refined = _refine(data, x0, options)
+    failed = refined.singular
+    with np.errstate(invalid="ignore", divide="ignore"):
+        _, depth = ResectionModel(*data).computed(refined.x)
     in_front = (depth < 0).all(axis=-1) & ~failed
-    score = np.where(failed | ~np.isfinite(refined["vtpv"]), np.inf, refined["vtpv"])
+    score = np.where(failed | ~np.isfinite(refined.vtpv), np.inf, refined.vtpv)
     # per problem the candidate with all points in front and the smallest v^T P v
     order = np.lexsort((score, ~in_front, problem))
     best = order[np.unique(problem[order], return_index=True)[1]]
     if failed[best].any():
         bad = int(np.flatnonzero(failed[best])[0])
-        raise DatumDefectError(f"resection{_in_problem(bad, batch)}: every closed-form start failed to refine: "
-                               f"{errors[best[bad]]}")
+        raise DatumDefectError(f"resection{_in_problem(bad, batch)}: every closed-form start failed to refine "
+                               "(singular normal equations): check for gross errors in the points")
     behind = depth[best] >= 0
     if behind.any():
         bad = int(np.flatnonzero(behind.any(axis=1))[0])
@@ -320,8 +321,8 @@ def resection(xy, XYZ, camera, sigma=None, options=None):
             f"resection: object points {np.flatnonzero(behind[bad]).tolist()} lie behind the camera in the best "
             f"solution{_in_problem(bad, batch)}; check the point numbering and the image axes (x right, y up)")
     adjustment = dataclasses.replace(
-        refined["template"], **{name: np.asarray(refined[name][best]).reshape(batch + np.shape(refined[name])[1:])[()]
-                                for name in _PER_PROBLEM})
+        refined, **{name: np.asarray(getattr(refined, name)[best]).reshape(batch + getattr(refined, name).shape[1:])[()]
+                    for name in _PER_PROBLEM})
     x = adjustment.x
     return Orientation(
         R=_matrix(x), center=x[..., :3], sigma0=adjustment.sigma0, cov=adjustment.cov,
@@ -356,44 +357,11 @@ def _worth_refining(start, camera, image_points, object_points, weights, batch):
 
 
 def _refine(data, x0, options):
-    """Refine the candidates x0 (c, 12) on the engine, in one call when possible.
-
-    The engine raises for the whole batch when one problem's normal equations
-    turn singular (a wrong start that diverged): then the batch is halved until
-    the failing candidates are isolated. Returns the per-candidate fields of
-    the engine result (and a template Adjustment), the failed mask and the
-    errors of the failed candidates."""
-    camera, image_points, object_points, weights = data
-
-    def run(idx):
-        one = idx[0] if len(idx) == 1 else idx  # a single candidate runs without a batch dimension
-        model = ResectionModel(camera, image_points[one], object_points[one], None if weights is None else weights[one])
-        try:
-            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # a diverging start
-                return [(idx, lsq.adjust(model, x0[one], options))]
-        except DatumDefectError as error:
-            if len(idx) == 1:
-                return [(idx, error)]
-            return run(idx[: len(idx) // 2]) + run(idx[len(idx) // 2:])
-
-    parts = run(np.arange(len(x0)))
-    done = [(idx, result) for idx, result in parts if isinstance(result, lsq.Adjustment)]
-    errors = {int(idx[0]): result for idx, result in parts if not isinstance(result, lsq.Adjustment)}
-    failed = np.zeros(len(x0), dtype=bool)
-    failed[list(errors)] = True
-    if not done:
-        return {"x": x0, "vtpv": np.full(len(x0), np.inf)}, failed, errors
-    first, template = done[0]
-    fields = {"template": template}
-    for name in _PER_PROBLEM:
-        value = np.asarray(getattr(template, name))
-        trailing = value.shape if len(first) == 1 else value.shape[1:]
-        fields[name] = np.zeros((len(x0),) + trailing, dtype=value.dtype)
-        for idx, result in done:
-            fields[name][idx] = getattr(result, name)
-    fields["vtpv"] = np.where(failed, np.inf, fields["vtpv"])
-    fields["x"] = np.where(failed[:, None], x0, fields["x"])
-    return fields, failed, errors
+    """Refine the candidates x0 (c, 12) in one engine call; a candidate whose
+    normal equations turn singular (a wrong start that diverged) is flagged in
+    ``singular`` and the others go on."""
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # a diverging start
+        return lsq.adjust(ResectionModel(*data), x0, options, raise_singular=False)
 
 
 @dataclass
@@ -723,4 +691,4 @@ def _check_object_points(XYZ):
 
 
 _PER_PROBLEM = ("x", "residuals", "weights", "vtpv", "n_observations", "redundancy", "sigma0", "cofactor",
-                "iterations", "converged", "last_correction")
+                "iterations", "converged", "last_correction", "singular")
