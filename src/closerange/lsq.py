@@ -38,7 +38,7 @@ import numpy as np
 
 from .exceptions import DatumDefectError, InputError
 
-__all__ = ["Options", "Model", "Adjustment", "adjust", "redundancy_sigma0"]
+__all__ = ["Options", "Model", "Adjustment", "adjust", "redundancy_sigma0", "checked_options", "in_problem"]
 
 
 @dataclass(frozen=True)
@@ -60,6 +60,23 @@ class Options:
             raise InputError(f"max_iterations must be a positive integer, got {self.max_iterations!r}")
         if not (np.isfinite(self.step_tolerance) and self.step_tolerance > 0):
             raise InputError(f"step_tolerance must be a positive number, got {self.step_tolerance!r}")
+
+
+def checked_options(options):
+    """``options`` itself, or the defaults for None; anything else is an :class:`InputError`."""
+    if options is None:
+        return Options()
+    if not isinstance(options, Options):
+        raise InputError(f"options must be a closerange.lsq.Options or None, got {type(options).__name__}")
+    return options
+
+
+def in_problem(flat, batch):
+    """``" in problem i"`` (or ``(i, j)``) for a flat index into a batch shape; ``""`` without a batch."""
+    if not batch:
+        return ""
+    index = tuple(int(i) for i in np.unravel_index(flat, batch))
+    return f" in problem {index[0] if len(index) == 1 else index}"
 
 
 class Model(Protocol):
@@ -342,13 +359,8 @@ def _singular_mask(M):
 
 def _raise_defect(model, M, u):
     """Name the unknowns spanning the (numerical) null space of the first singular M."""
-    batch = M.shape[:-2]
     bad = np.flatnonzero(_singular_mask(M).reshape(-1))
-    if not batch or not bad.size:
-        where = ""
-    else:
-        index = tuple(int(i) for i in np.unravel_index(bad[0], batch))
-        where = f" in problem {index[0] if len(index) == 1 else index}"
+    where = in_problem(bad[0], M.shape[:-2]) if bad.size else ""
     Mb = M.reshape((-1,) + M.shape[-2:])[bad[0] if bad.size else 0]
     if not np.isfinite(Mb).all():
         raise DatumDefectError(f"{model.title}: the normal equations are singular or not finite{where}")

@@ -218,12 +218,12 @@ def test_bad_input():
         absolute_orientation(model, obj, [1, 1, 1])
     with pytest.raises(InputError, match="at least 3 points .* got 2"):
         absolute_orientation(model[:2], obj[:2])
-    with pytest.raises(InputError, match=r"got 2 in problem \(1,\)"):
+    with pytest.raises(InputError, match=r"got 2 in problem 1$"):
         absolute_orientation(np.stack([model, model]), np.stack([obj, obj]), [[1, 1, 1, 1, 1], [1, 1, 0, 0, 0]])
     line = np.outer(np.arange(5.0), [1.0, 2.0, 3.0])
     with pytest.raises(DegenerateGeometryError, match="model points are collinear"):
         absolute_orientation(line, obj)
-    with pytest.raises(DegenerateGeometryError, match=r"collinear in problem \(1,\)"):
+    with pytest.raises(DegenerateGeometryError, match=r"collinear in problem 1:"):
         absolute_orientation(np.stack([model, line]), obj)
     with pytest.raises(InputError, match="start must be"):
         refine_similarity(model, obj, (1.0, np.eye(2), np.zeros(3)))

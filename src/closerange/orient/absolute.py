@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..exceptions import DegenerateGeometryError, InputError
-from ..lsq import Adjustment, Options, adjust
+from ..lsq import Adjustment, Options, adjust, checked_options, in_problem
 from ..rotation import angles_jacobian, orthogonality, to_angles
 
 __all__ = [
@@ -260,7 +260,7 @@ def refine_similarity(model, object, start, weights=None, options=None):
         raise InputError("start must be (scale (...,), R (..., 3, 3), translation (..., 3)) matching the batch")
     if not all(np.isfinite(a).all() for a in (scale, R, translation)):
         raise InputError("start contains NaN or infinite values")
-    return _refine(model_points, object_points, w, scale, R, translation, _options(options))
+    return _refine(model_points, object_points, w, scale, R, translation, checked_options(options))
 
 
 def absolute_orientation(model, object, weights=None, options=None):
@@ -316,15 +316,7 @@ def absolute_orientation(model, object, weights=None, options=None):
     """
     model_points, object_points, w = _validate(model, object, weights)
     scale, R, translation = _closed_form(model_points, object_points, _point_weights(w))
-    return _refine(model_points, object_points, w, scale, R, translation, _options(options))
-
-
-def _options(options):
-    if options is None:
-        return Options()
-    if not isinstance(options, Options):
-        raise InputError(f"options must be a closerange.lsq.Options, got {type(options).__name__}")
-    return options
+    return _refine(model_points, object_points, w, scale, R, translation, checked_options(options))
 
 
 def _point_weights(w):
@@ -387,11 +379,6 @@ def _refine(model_points, object_points, w, scale, R, translation, options):
     )
 
 
-def _where(batch, flat):
-    """' in problem (i, ...)' for a batch, '' for a single problem."""
-    return f" in problem {tuple(int(i) for i in np.unravel_index(flat, batch))}" if batch else ""
-
-
 def _validate(model, object, weights):
     """Arrays (model, object, per-coordinate weights), checked, never modified."""
     arrays = []
@@ -436,19 +423,19 @@ def _validate(model, object, weights):
         bad = ~np.isfinite(a).all(axis=-1)
         if bad.any():
             flat = np.flatnonzero(bad)[0]
-            where = _where(batch, flat // n)
+            where = in_problem(flat // n, batch)
             raise InputError(f"{name} contains NaN or infinite values at point {flat % n}{where}")
     negative = (w < 0).any(axis=-1)
     if negative.any():
         flat = np.flatnonzero(negative)[0]
-        raise InputError(f"weights must not be negative (point {flat % n}{_where(batch, flat // n)})")
+        raise InputError(f"weights must not be negative (point {flat % n}{in_problem(flat // n, batch)})")
     full = (w > 0).all(axis=-1)
     count = full.sum(axis=-1)
     if (count < 3).any():
         flat = np.flatnonzero(count < 3)[0]
         raise InputError(
             f"absolute orientation needs at least 3 points with all three coordinates weighted, "
-            f"got {int(np.ravel(count)[flat])}{_where(batch, flat)}"
+            f"got {int(np.ravel(count)[flat])}{in_problem(flat, batch)}"
         )
     for name, a in (("model", model_points), ("object", object_points)):
         centred = a - _centroids(a, full.astype(float))[..., None, :]
@@ -457,7 +444,7 @@ def _validate(model, object, weights):
         if collinear.any():
             flat = np.flatnonzero(collinear)[0]
             raise DegenerateGeometryError(
-                f"the {name} points are collinear{_where(batch, flat)}: a similarity needs at least "
+                f"the {name} points are collinear{in_problem(flat, batch)}: a similarity needs at least "
                 "3 non-collinear points"
             )
     return model_points, object_points, w

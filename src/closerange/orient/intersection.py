@@ -31,7 +31,7 @@ import numpy as np
 
 from ..camera import Camera, collinearity
 from ..exceptions import DegenerateGeometryError, InputError
-from ..lsq import Adjustment, Options, adjust
+from ..lsq import Adjustment, Options, adjust, checked_options
 
 __all__ = ["Point", "IntersectionModel", "linear_intersection", "refine_point", "intersect"]
 
@@ -177,7 +177,7 @@ def refine_point(xy, R, centers, cameras, xyz, sigma=None, observed=None, option
         start = np.broadcast_to(xyz - data["reference"], data["batch"] + (3,))
     except ValueError:
         raise InputError(f"xyz of shape {xyz.shape} does not match the points {data['batch']}") from None
-    return _refine(data, start, _options(options))
+    return _refine(data, start, checked_options(options))
 
 
 def intersect(xy, R, centers, cameras, sigma=None, observed=None, options=None):
@@ -244,15 +244,7 @@ def intersect(xy, R, centers, cameras, sigma=None, observed=None, options=None):
     ([5.0, 5.0, 11.0], 1)
     """
     data = _validate(xy, R, centers, cameras, sigma, observed)
-    return _refine(data, _start(data), _options(options))
-
-
-def _options(options):
-    if options is None:
-        return Options()
-    if not isinstance(options, Options):
-        raise InputError(f"options must be a closerange.lsq.Options, got {type(options).__name__}")
-    return options
+    return _refine(data, _start(data), checked_options(options))
 
 
 def _point(batch, flat):

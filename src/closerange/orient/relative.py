@@ -63,7 +63,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..exceptions import DatumDefectError, DegenerateGeometryError, InputError
-from ..lsq import Adjustment, Options, adjust
+from ..lsq import Adjustment, Options, adjust, in_problem
 from ..rotation import angles_jacobian, orthogonality, orthonormalize, to_angles
 
 __all__ = [
@@ -567,7 +567,7 @@ def relative_orientation(xy1, xy2, camera1, camera2=None, base=1.0, sigma=None, 
         p = int(np.flatnonzero(~valid[rows, best])[0])
         k = max((k for k in slot[p] if k >= 0), key=lambda k: front[k].sum())
         raise DegenerateGeometryError(
-            f"no solution puts every point in front of both images{_where(batch, p)}: point(s) "
+            f"no solution puts every point in front of both images{in_problem(p, batch)}: point(s) "
             f"{', '.join(map(str, np.flatnonzero(~front[k])[:10]))} are behind an image with the best one "
             "(mismatched points, or points from both sides of the baseline)"
         )
@@ -630,7 +630,7 @@ def _refine(model, R0, B0, options, batch, problem):
     adj = adjust(every, x0, options, raise_singular=False)
     if adj.singular.any():
         k = int(np.flatnonzero(adj.singular)[0])
-        raise DatumDefectError(f"relative orientation{_where(batch, problem[k])}: the normal equations are "
+        raise DatumDefectError(f"relative orientation{in_problem(problem[k], batch)}: the normal equations are "
                                "singular (the points do not determine the orientation)")
     return adj, _in_front(adj.x[:, 3:].reshape(-1, 3, 3), adj.x[:, :3], every.v1, every.v2)
 
@@ -659,19 +659,11 @@ def _take(adj, index, batch):
                            if isinstance(a, np.ndarray) and a.shape[:1] == (len(adj.x),)})
 
 
-def _where(batch, flat):
-    """' in problem (i, ...)' for a batch, '' for a single problem."""
-    if not batch:
-        return ""
-    index = tuple(int(i) for i in np.unravel_index(flat, batch))
-    return f" in problem {index[0] if len(index) == 1 else index}"
-
-
 def _raise_first(bad, batch, error, message):
     """Raise ``error(message(where))`` for the first problem where ``bad`` (batch-shaped) holds."""
     bad = np.asarray(bad)
     if bad.any():
-        raise error(message(_where(batch, int(np.flatnonzero(bad)[0]))))
+        raise error(message(in_problem(int(np.flatnonzero(bad)[0]), batch)))
 
 
 def _validate(xy1, xy2, camera1, camera2, base, sigma, options):
@@ -695,7 +687,7 @@ def _validate(xy1, xy2, camera1, camera2, base, sigma, options):
         bad = ~np.isfinite(a).all(axis=-1)
         if bad.any():
             flat = int(np.flatnonzero(bad)[0])
-            raise InputError(f"{name} contains NaN or infinite values at point {flat % n}{_where(batch, flat // n)}")
+            raise InputError(f"{name} contains NaN or infinite values at point {flat % n}{in_problem(flat // n, batch)}")
     if n < MIN_POINTS:
         raise InputError(f"relative orientation needs at least {MIN_POINTS} points in xy1 and xy2, got {n}")
     pairs = np.concatenate([xy1, xy2], axis=-1)
@@ -706,7 +698,7 @@ def _validate(xy1, xy2, camera1, camera2, base, sigma, options):
         flat = int(np.flatnonzero(same)[0])
         p, k = divmod(flat, n - 1)
         i, j = sorted(order.reshape(-1, n)[p, k:k + 2])
-        raise InputError(f"points {i} and {j} are the same point pair (equal xy1 and xy2){_where(batch, p)}: "
+        raise InputError(f"points {i} and {j} are the same point pair (equal xy1 and xy2){in_problem(p, batch)}: "
                          "give each point once")
     try:
         base = np.asarray(base, dtype=float)
@@ -726,7 +718,7 @@ def _validate(xy1, xy2, camera1, camera2, base, sigma, options):
         bad = ~(np.isfinite(sigma) & (sigma > 0))
         if bad.any():
             flat = int(np.flatnonzero(bad)[0])
-            raise InputError(f"sigma must be positive and finite, point {flat % n}{_where(batch, flat // n)} "
+            raise InputError(f"sigma must be positive and finite, point {flat % n}{in_problem(flat // n, batch)} "
                              f"has {sigma.reshape(-1)[flat]!r}")
     if options is None:
         options = Options()

@@ -295,7 +295,7 @@ def resection(xy, XYZ, camera, sigma=None, options=None):
     >>> eo.angles(degrees=True).round(6) + 0.0
     array([-30.,   0.,   0.])
     """
-    options = _options(options)
+    options = lsq.checked_options(options)
     image_points, object_points, weights, batch = _prepare(xy, XYZ, camera, sigma)
     start = _start(image_points, object_points, camera)
     problem, slot = np.nonzero(_worth_refining(start, camera, image_points, object_points, weights, batch))
@@ -312,14 +312,14 @@ def resection(xy, XYZ, camera, sigma=None, options=None):
     best = order[np.unique(problem[order], return_index=True)[1]]
     if failed[best].any():
         bad = int(np.flatnonzero(failed[best])[0])
-        raise DatumDefectError(f"resection{_in_problem(bad, batch)}: every closed-form start failed to refine "
+        raise DatumDefectError(f"resection{lsq.in_problem(bad, batch)}: every closed-form start failed to refine "
                                "(singular normal equations): check for gross errors in the points")
     behind = depth[best] >= 0
     if behind.any():
         bad = int(np.flatnonzero(behind.any(axis=1))[0])
         raise DegenerateGeometryError(
             f"resection: object points {np.flatnonzero(behind[bad]).tolist()} lie behind the camera in the best "
-            f"solution{_in_problem(bad, batch)}; check the point numbering and the image axes (x right, y up)")
+            f"solution{lsq.in_problem(bad, batch)}; check the point numbering and the image axes (x right, y up)")
     adjustment = dataclasses.replace(
         refined, **{name: np.asarray(getattr(refined, name)[best]).reshape(batch + getattr(refined, name).shape[1:])[()]
                     for name in _PER_PROBLEM})
@@ -348,7 +348,7 @@ def _worth_refining(start, camera, image_points, object_points, weights, batch):
     computed = np.isfinite(misfit)
     if not computed.any(axis=1).all():
         bad = int(np.flatnonzero(~computed.any(axis=1))[0])
-        raise DegenerateGeometryError(f"resection: no closed-form start could be computed{_in_problem(bad, batch)}")
+        raise DegenerateGeometryError(f"resection: no closed-form start could be computed{lsq.in_problem(bad, batch)}")
     keep = np.zeros_like(computed)
     for group in (computed, computed & start.in_front):
         best = np.min(np.where(group, misfit, np.inf), axis=1, keepdims=True)
@@ -587,22 +587,6 @@ def _absolute_orientation(Q, P):
 # --------------------------------------------------------------------------
 # validation and selection
 # --------------------------------------------------------------------------
-def _options(options):
-    if options is None:
-        return lsq.Options()
-    if not isinstance(options, lsq.Options):
-        raise InputError(f"options must be a closerange.lsq.Options or None, got {type(options).__name__}")
-    return options
-
-
-def _in_problem(index, batch):
-    """' in problem i' for a flat index into the batch shape (empty for one problem)."""
-    if not batch:
-        return ""
-    where = np.unravel_index(index, batch)
-    return f" in problem {int(where[0])}" if len(batch) == 1 else f" in problem {tuple(int(w) for w in where)}"
-
-
 def _points(a, name, k):
     try:
         a = np.asarray(a, dtype=float)
@@ -614,7 +598,7 @@ def _points(a, name, k):
     if bad.any():
         at = np.argwhere(bad)[0]
         batch = a.shape[:-2]
-        where = _in_problem(int(np.ravel_multi_index(at[:-1], batch)) if batch else 0, batch)
+        where = lsq.in_problem(int(np.ravel_multi_index(at[:-1], batch)) if batch else 0, batch)
         raise InputError(f"{name} contains NaN or infinite values at point {at[-1]}{where}")
     return a
 
@@ -637,7 +621,7 @@ def _sigma(sigma, n):
             raise InputError(f"sigma must be a positive finite number, got {float(s)!r}")
         at = np.argwhere(bad)[0]
         batch = s.shape[:-2]
-        where = _in_problem(int(np.ravel_multi_index(at[:-2], batch)) if batch else 0, batch)
+        where = lsq.in_problem(int(np.ravel_multi_index(at[:-2], batch)) if batch else 0, batch)
         raise InputError(f"sigma must be positive and finite; point {at[-2]} has {float(s[tuple(at)])!r}{where}")
     return s
 
@@ -680,13 +664,13 @@ def _check_object_points(XYZ):
     if same.any():
         problem, i = np.argwhere(same)[0]
         p, q = sorted((int(order[problem, i]), int(order[problem, i + 1])))
-        raise InputError(f"XYZ: object points {p} and {q} are identical{_in_problem(problem, XYZ.shape[:-2])}; "
+        raise InputError(f"XYZ: object points {p} and {q} are identical{lsq.in_problem(problem, XYZ.shape[:-2])}; "
                          "give each point once")
     sv = np.linalg.svd(flat - flat.mean(axis=1, keepdims=True), compute_uv=False)
     collinear = sv[:, 1] <= _COLLINEAR * sv[:, 0]
     if collinear.any():
         problem = int(np.flatnonzero(collinear)[0])
-        raise DegenerateGeometryError(f"XYZ: all object points are collinear{_in_problem(problem, XYZ.shape[:-2])}; "
+        raise DegenerateGeometryError(f"XYZ: all object points are collinear{lsq.in_problem(problem, XYZ.shape[:-2])}; "
                                       "the rotation about their line is not determined")
 
 
