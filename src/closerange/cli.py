@@ -30,7 +30,7 @@ def demo_house(
     """Lu Jue's case study: the house, 4 oblique images, 3 control points."""
     from .io.files import write_json_atomic
     from .report.plots import check_point_errors
-    from .simulate.house import study
+    from .simulate.house import EDGES, study
 
     try:
         result = study(noise_mm=noise, seed=seed)
@@ -38,9 +38,10 @@ def demo_house(
         _fail(error)
     console.print(result.summary(), highlight=False)
     h = result.house
-    check = [h.point_ids.index(pid) for pid in result.check_ids]
-    check_point_errors(h.points[check], result.check_differences_mm, result.check_ids, plot, centers=h.centers,
-                       title=f"House check points, noise {noise:g} mm")
+    xyz = dict(zip(h.point_ids, h.points))
+    check_point_errors([xyz[i] for i in result.check_ids], result.check_differences_mm, result.check_ids, plot,
+                       control=[xyz[i] for i in h.control_ids], centers=h.centers,
+                       edges=[(xyz[a], xyz[b]) for a, b in EDGES], title=f"House check points, noise {noise:g} mm")
     console.print(f"\nplot: {plot}")
     if json_out is not None:
         write_json_atomic(json_out, result.statistics())
