@@ -134,16 +134,17 @@ class Adjustment:
         """Why the iteration stopped, as the measured value against its threshold."""
         tol, limit = self.options.step_tolerance, self.options.max_iterations
 
-        def text(converged, last, singular):
+        def text(converged, last, singular, size):
             if singular:
                 return "stopped: singular normal equations (a datum defect or a diverged start)"
             if converged:
-                return f"converged: |dx| = {last:.2g} <= {tol:g} (|x| + {tol:g})"
+                return f"converged: |dx| = {last:.2g} <= {tol * (size + tol):.2g} = {tol:g} (|x| + {tol:g})"
             return f"not converged after {limit} iterations: last |dx| = {last:.2g}"
 
+        size = np.linalg.norm(self.x, axis=-1)
         if np.ndim(self.converged) == 0:
-            return text(bool(self.converged), float(self.last_correction), bool(self.singular))
-        return np.vectorize(text, otypes=[object])(self.converged, self.last_correction, self.singular)
+            return text(bool(self.converged), float(self.last_correction), bool(self.singular), float(size))
+        return np.vectorize(text, otypes=[object])(self.converged, self.last_correction, self.singular, size)
 
     @property
     def cov(self):
