@@ -292,8 +292,9 @@ def _linearize(model, x):
 def _solve(model, A, p, l, W, C, raise_singular, inverse=False):
     """One bordered solve, equilibrated; returns (dx, Q or None, singular mask)."""
     Ap = A if p is None else A * p[..., None]
-    N = np.einsum("...ni,...nj->...ij", Ap, A)
-    g = np.einsum("...ni,...n->...i", Ap, l)
+    ApT = np.swapaxes(Ap, -1, -2)
+    N = ApT @ A  # matmul: an order of magnitude faster than einsum on batches
+    g = (ApT @ l[..., None])[..., 0]
     u = N.shape[-1]
     # Jacobi scaling; a diagonal below 1e-12 of the largest (rounding noise of
     # an unknown fixed by the conditions alone) is floored, not amplified
