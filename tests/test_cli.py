@@ -44,3 +44,19 @@ def test_demo_rejects_negative_noise(tmp_path):
     assert out.returncode == 1
     assert "noise must be a non-negative number" in out.stdout
     assert "Traceback" not in out.stdout + out.stderr
+
+
+def test_demo_freenet_writes_the_issue_json(tmp_path):
+    out = _run("demo", "freenet", "--seeds", "4", "--json", "f.json", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    f = json.loads((tmp_path / "f.json").read_text())
+    assert f["seeds"] == 4 and f["rank_defect_general"] == 15 and f["rank_defect_metric"] == 7
+    for case in ("A", "B"):
+        for solution in ("particular", "free_network"):
+            figures = f["cases"][case][solution]
+            assert set(figures) >= {"sigma0_um", "internal_cm", "external_cm", "iterations"}
+            # 5 micrometres of simulated noise; four draws scatter by some 10 %
+            assert 3.5 < figures["sigma0_um"] < 6.5
+        # the paper's finding: the free network's internal error is smaller
+        assert f["cases"][case]["free_network"]["internal_cm"] < f["cases"][case]["particular"]["internal_cm"]
+    assert "paper" in out.stdout

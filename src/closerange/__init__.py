@@ -8,6 +8,7 @@ from . import rotation
 from .camera import Brown, Camera
 from .exceptions import CloserangeError, DatumDefectError, DegenerateGeometryError, InputError
 from .orient.absolute import Similarity, absolute_orientation
+from .orient.dlt import DLT, dlt
 from .orient.intersection import Point, intersect
 from .orient.relative import RelativeOrientation, relative_orientation
 from .orient.resection import Orientation, resection
@@ -24,6 +25,8 @@ __all__ = [
     "Point",
     "absolute_orientation",
     "Similarity",
+    "dlt",
+    "DLT",
     "CloserangeError",
     "InputError",
     "DegenerateGeometryError",

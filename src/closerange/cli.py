@@ -48,5 +48,26 @@ def demo_house(
         console.print(f"figures: {json_out}")
 
 
+@demo.command("freenet")
+def demo_freenet(
+    seeds: int = typer.Option(100, "--seeds", help="Number of noise draws to average over."),
+    seed: int = typer.Option(0, "--seed", help="First seed."),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the figures to this JSON file."),
+):
+    """Okamoto's simulation: 3 convergent images, DLT particular solution and the general free network."""
+    from .io.files import write_json_atomic
+    from .simulate.freenet import study
+
+    try:
+        with console.status(f"adjusting {seeds} simulated networks ..."):
+            result = study(seeds=seeds, seed=seed)
+    except CloserangeError as error:
+        _fail(error)
+    console.print(result.summary(), highlight=False)
+    if json_out is not None:
+        write_json_atomic(json_out, result.statistics())
+        console.print(f"figures: {json_out}")
+
+
 def main():
     app()
