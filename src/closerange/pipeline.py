@@ -26,12 +26,12 @@ rigorous simultaneous solution.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from .camera import Camera
-from .exceptions import DegenerateGeometryError, InputError
+from .exceptions import InputError
 from .orient.absolute import absolute_orientation
 from .orient.intersection import intersect
 from .orient.relative import relative_orientation

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..exceptions import DegenerateGeometryError, InputError
-from ..lsq import Adjustment, Options, adjust, checked_options, in_problem
+from ..lsq import Adjustment, adjust, checked_options, in_problem
 from ..rotation import angles_jacobian, orthogonality, to_angles
 
 __all__ = [

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import lsq
+from ..lsq import in_problem
 from ..camera import Brown, Camera
 from ..exceptions import DegenerateGeometryError, InputError
 
@@ -202,39 +203,50 @@ def _linear(image_points, object_points, batch):
         problem = int(np.flatnonzero(flat)[0])
         shape = "collinear" if sv_object[problem, 1] <= _COPLANAR * sv_object[problem, 0] else "coplanar"
         raise DegenerateGeometryError(
-            f"dlt: the object points are {shape}{_in_problem(problem, batch)}; the 11 DLT parameters need "
+            f"dlt: the object points are {shape}{in_problem(problem, batch)}; the 11 DLT parameters need "
             "points that span three dimensions")
-    s, Ts = _conditioning(object_points)
-    t, Tt = _conditioning(image_points)
-    sh = np.concatenate([s, np.ones(s.shape[:-1] + (1,))], axis=-1)
-    zero = np.zeros_like(sh)
-    rows_x = np.concatenate([sh, zero, -t[..., :1] * sh], axis=-1)
-    rows_y = np.concatenate([zero, sh, -t[..., 1:] * sh], axis=-1)
-    design = np.stack([rows_x, rows_y], axis=-2).reshape(len(s), -1, 12)
-    _, sv, Vt = np.linalg.svd(design, full_matrices=design.shape[-2] < 12)
+    P, sv = homogeneous_dlt(object_points, image_points)
     undetermined = sv[:, -2] <= _DETERMINED * sv[:, 0]
     if undetermined.any():
         problem = int(np.flatnonzero(undetermined)[0])
         raise DegenerateGeometryError(
-            f"dlt: the points do not determine the 11 parameters{_in_problem(problem, batch)} (e.g. all but one "
+            f"dlt: the points do not determine the 11 parameters{in_problem(problem, batch)} (e.g. all but one "
             "of them in a plane); add points off that plane")
-    P = np.linalg.solve(Tt, Vt[:, -1].reshape(-1, 3, 4)) @ Ts
     homogeneous = np.concatenate([object_points, np.ones(object_points.shape[:-1] + (1,))], axis=-1)
     depth = np.einsum("mj,mnj->mn", P[:, 2], homogeneous)  # proportional to B
     origin = np.abs(P[:, 2, 3]) <= _PRINCIPAL_PLANE * np.abs(depth).max(axis=1)
     if origin.any():
         problem = int(np.flatnonzero(origin)[0])
         raise DegenerateGeometryError(
-            f"dlt: the origin of the object frame lies in the camera's principal plane{_in_problem(problem, batch)}, "
+            f"dlt: the origin of the object frame lies in the camera's principal plane{in_problem(problem, batch)}, "
             "where the 11-parameter form (P34 = 1) does not exist; shift the object coordinates")
     sides = (depth > 0).any(axis=1) & (depth < 0).any(axis=1)
     if sides.any():
         problem = int(np.flatnonzero(sides)[0])
         raise DegenerateGeometryError(
-            f"dlt: the points lie on both sides of the camera's principal plane{_in_problem(problem, batch)}, "
+            f"dlt: the points lie on both sides of the camera's principal plane{in_problem(problem, batch)}, "
             "which no image can show; check the point numbering")
     P = P / P[:, 2:3, 3:4]
     return P.reshape(len(P), 12)[:, :11]
+
+
+def homogeneous_dlt(source, target):
+    """Normalised (Hartley) linear DLT ``(target, 1) ~ P (source, 1)``, flat batch.
+
+    ``source`` (m, n, d) with d = 2 (a homography) or 3 (a camera matrix),
+    ``target`` (m, n, 2); returns ``P`` (m, 3, d + 1), conditioning undone,
+    and the singular values of the conditioned design matrix (m, 3 d + 3),
+    whose two smallest tell how well the points determine ``P``.
+    """
+    s, Ts = _conditioning(source)
+    t, Tt = _conditioning(target)
+    sh = np.concatenate([s, np.ones(s.shape[:-1] + (1,))], axis=-1)
+    zero = np.zeros_like(sh)
+    rows_x = np.concatenate([sh, zero, -t[..., :1] * sh], axis=-1)
+    rows_y = np.concatenate([zero, sh, -t[..., 1:] * sh], axis=-1)
+    design = np.stack([rows_x, rows_y], axis=-2).reshape(len(s), -1, 3 * sh.shape[-1])
+    _, sv, Vt = np.linalg.svd(design, full_matrices=design.shape[-2] < design.shape[-1])
+    return np.linalg.solve(Tt, Vt[:, -1].reshape(len(s), 3, -1)) @ Ts, sv
 
 
 def _conditioning(points):
@@ -463,10 +475,7 @@ def dlt(xy, XYZ, refine=True, sigma=None, options=None):
     >>> d.center.round(6) + 0.0
     array([ 200.,  200., 1000.])
     """
-    if options is None:
-        options = lsq.Options()
-    elif not isinstance(options, lsq.Options):
-        raise InputError(f"options must be a closerange.lsq.Options or None, got {type(options).__name__}")
+    options = lsq.checked_options(options)
     image_points, object_points, weights, batch = _prepare(xy, XYZ, sigma)
     n = image_points.shape[1]
     L = _linear(image_points, object_points, batch).reshape(batch + (11,))
@@ -540,11 +549,3 @@ def _array(value, name, d):
         problem = "" if not batch else f" in problem {batch[0] if len(batch) == 1 else batch}"
         raise InputError(f"{name} contains NaN or infinite values at point {int(where[-1])}{problem}")
     return a
-
-
-def _in_problem(index, batch):
-    """' in problem i' for a flat index into the batch shape (empty for one problem)."""
-    if not batch:
-        return ""
-    where = np.unravel_index(index, batch)
-    return f" in problem {int(where[0])}" if len(batch) == 1 else f" in problem {tuple(int(w) for w in where)}"

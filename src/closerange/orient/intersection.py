@@ -31,7 +31,7 @@ import numpy as np
 
 from ..camera import Camera, collinearity
 from ..exceptions import DegenerateGeometryError, InputError
-from ..lsq import Adjustment, Options, adjust, checked_options
+from ..lsq import Adjustment, adjust, checked_options
 
 __all__ = ["Point", "IntersectionModel", "linear_intersection", "refine_point", "intersect"]
 

@@ -63,7 +63,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..exceptions import DatumDefectError, DegenerateGeometryError, InputError
-from ..lsq import Adjustment, Options, adjust, in_problem
+from ..lsq import Adjustment, adjust, checked_options, in_problem
 from ..rotation import angles_jacobian, orthogonality, orthonormalize, to_angles
 
 __all__ = [
@@ -720,11 +720,7 @@ def _validate(xy1, xy2, camera1, camera2, base, sigma, options):
             flat = int(np.flatnonzero(bad)[0])
             raise InputError(f"sigma must be positive and finite, point {flat % n}{in_problem(flat // n, batch)} "
                              f"has {sigma.reshape(-1)[flat]!r}")
-    if options is None:
-        options = Options()
-    elif not isinstance(options, Options):
-        raise InputError(f"options must be a closerange.lsq.Options, got {type(options).__name__}")
-    return xy1, xy2, base, sigma, options
+    return xy1, xy2, base, sigma, checked_options(options)
 
 
 def _short(value):

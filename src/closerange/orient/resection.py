@@ -60,6 +60,7 @@ import numpy as np
 from .. import lsq, rotation
 from ..camera import Camera, collinearity
 from ..exceptions import DatumDefectError, DegenerateGeometryError, InputError
+from .dlt import homogeneous_dlt
 
 __all__ = [
     "resection", "resection_start", "ResectionModel", "Orientation", "StartCandidates",
@@ -451,36 +452,9 @@ def _in_front(R, center, object_points):
     return (depth < 0).all(axis=-1)
 
 
-def _conditioning(points):
-    """Hartley conditioning of (m, n, d) points: (conditioned points, T (m, d+1, d+1))."""
-    d = points.shape[-1]
-    mean = points.mean(axis=1)
-    scale = np.sqrt(d) / np.linalg.norm(points - mean[:, None], axis=-1).mean(axis=1)
-    T = np.zeros((len(points), d + 1, d + 1))
-    T[:, :d, :d] = scale[:, None, None] * np.eye(d)
-    T[:, :d, d] = -scale[:, None] * mean
-    T[:, d, d] = 1.0
-    return (points - mean[:, None]) * scale[:, None, None], T
-
-
-def _linear_dlt(source, target):
-    """Normalised linear DLT: (target, 1) ~ P (source, 1), P (m, 3, d+1), and the
-    singular values of the conditioned design matrix."""
-    s, Ts = _conditioning(source)
-    t, Tt = _conditioning(target)
-    sh = np.concatenate([s, np.ones(s.shape[:-1] + (1,))], axis=-1)
-    zero = np.zeros_like(sh)
-    rows_x = np.concatenate([sh, zero, -t[..., :1] * sh], axis=-1)
-    rows_y = np.concatenate([zero, sh, -t[..., 1:] * sh], axis=-1)
-    design = np.stack([rows_x, rows_y], axis=-2).reshape(len(s), -1, 3 * sh.shape[-1])
-    _, sv, Vt = np.linalg.svd(design, full_matrices=design.shape[-2] < design.shape[-1])
-    P = Vt[:, -1].reshape(len(s), 3, -1)
-    return np.linalg.solve(Tt, P) @ Ts, sv
-
-
 def _start_dlt(rays, object_points):
     """Linear DLT on the calibrated rays (x, y, -1) ~ R^T (X - C)."""
-    P, sv = _linear_dlt(object_points, rays)
+    P, sv = homogeneous_dlt(object_points, rays)
     P[:, 2] *= -1.0  # third ray component is -1
     P *= np.sign(np.linalg.det(P[:, :, :3]))[:, None, None]  # P = s [R^T | -R^T C] with s > 0
     R = np.swapaxes(rotation.orthonormalize(P[:, :, :3]), -1, -2)
@@ -497,7 +471,7 @@ def _start_homography(rays, object_points, Vt):
     mean = object_points.mean(axis=1)
     E = np.stack([Vt[:, 0], Vt[:, 1], np.cross(Vt[:, 0], Vt[:, 1])], axis=-1)  # plane axes as columns
     plane = np.einsum("mni,mij->mnj", object_points - mean[:, None], E[..., :2])
-    H, _ = _linear_dlt(plane, rays)
+    H, _ = homogeneous_dlt(plane, rays)
     H[:, 2] *= -1.0
     ray3 = np.concatenate([rays, -np.ones(rays.shape[:-1] + (1,))], axis=-1)
     plane3 = np.concatenate([plane, np.ones(plane.shape[:-1] + (1,))], axis=-1)
