@@ -36,7 +36,7 @@ def demo_house(
         result = study(noise_mm=noise, seed=seed)
     except CloserangeError as error:
         _fail(error)
-    console.print(result.summary(), highlight=False)
+    console.print(result.summary(), highlight=False, soft_wrap=True)
     h = result.house
     xyz = dict(zip(h.point_ids, h.points))
     check_point_errors([xyz[i] for i in result.check_ids], result.check_differences_mm, result.check_ids, plot,
@@ -63,7 +63,7 @@ def demo_freenet(
             result = study(seeds=seeds, seed=seed)
     except CloserangeError as error:
         _fail(error)
-    console.print(result.summary(), highlight=False)
+    console.print(result.summary(), highlight=False, soft_wrap=True)
     if json_out is not None:
         write_json_atomic(json_out, result.statistics())
         console.print(f"figures: {json_out}")
