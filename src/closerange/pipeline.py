@@ -153,7 +153,9 @@ class Chain:
         ]
         for j, ro in enumerate(self.relative):
             note = ""
-            alternatives = ro.alternatives if np.ndim(ro.sigma0) == 0 else ro.alternatives[0]
+            alternatives = ro.alternatives
+            for _ in range(np.ndim(ro.sigma0)):  # the first problem of a batch
+                alternatives = alternatives[0]
             if alternatives:
                 note = f"  ({len(alternatives)} alternative solution(s): near-planar points)"
             lines.append(
