@@ -38,7 +38,7 @@ import numpy as np
 
 from .exceptions import DatumDefectError, InputError
 
-__all__ = ["Options", "Model", "Adjustment", "adjust", "redundancy_sigma0", "checked_options", "in_problem"]
+__all__ = ["Options", "Model", "Adjustment", "Estimate", "adjust", "redundancy_sigma0", "checked_options", "in_problem"]
 
 
 @dataclass(frozen=True)
@@ -199,6 +199,25 @@ class Adjustment:
                 f"  {'sigma0 (median)':<24}{np.nanmedian(s0) if np.isfinite(s0).any() else np.nan:>10.4g}",
             ]
         return "\n".join(lines)
+
+
+@dataclass
+class Estimate:
+    """What every step's result shares: the engine's figures for the returned unknowns.
+
+    ``sigma0``; ``cov`` (a posteriori) and ``cofactor`` of the unknowns;
+    ``residuals`` (computed - observed, shaped by the step); ``iterations``,
+    ``converged``, ``termination``; ``adjustment``, the engine's result.
+    """
+
+    sigma0: np.ndarray
+    cov: np.ndarray
+    cofactor: np.ndarray
+    residuals: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    termination: object
+    adjustment: Adjustment | None
 
 
 def redundancy_sigma0(vtpv, n_observations, n_unknowns, n_conditions):

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..exceptions import DegenerateGeometryError, InputError
-from ..lsq import Adjustment, adjust, checked_options, in_problem
+from ..lsq import Estimate, adjust, checked_options, in_problem
 from ..rotation import angles_jacobian, orthogonality, to_angles
 
 __all__ = [
@@ -48,7 +48,7 @@ COLLINEAR_TOLERANCE = 1e-9  # second / first singular value of the centred point
 
 
 @dataclass
-class Similarity:
+class Similarity(Estimate):
     """Result of :func:`absolute_orientation`: ``object = t + s R model``.
 
     Arrays carry the batch dimensions ``(...)`` of the input.
@@ -81,14 +81,6 @@ class Similarity:
     scale: np.ndarray
     R: np.ndarray
     translation: np.ndarray
-    sigma0: np.ndarray
-    residuals: np.ndarray
-    cov: np.ndarray
-    cofactor: np.ndarray
-    iterations: np.ndarray
-    converged: np.ndarray
-    termination: np.ndarray
-    adjustment: Adjustment
 
     def transform(self, points):
         """Model points ``(..., m, 3)`` into the object frame: ``t + s R points``."""

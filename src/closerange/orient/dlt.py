@@ -359,7 +359,7 @@ def _rq(M):
 # the result and the public function
 # --------------------------------------------------------------------------
 @dataclass
-class DLT:
+class DLT(lsq.Estimate):
     """Result of :func:`dlt` (batch dimensions ``...``).
 
     Fields
@@ -381,14 +381,6 @@ class DLT:
     """
 
     L: np.ndarray
-    sigma0: np.ndarray
-    cov: np.ndarray
-    cofactor: np.ndarray
-    residuals: np.ndarray
-    iterations: np.ndarray
-    converged: np.ndarray
-    termination: np.ndarray
-    adjustment: lsq.Adjustment | None
 
     def project(self, XYZ):
         """Image coordinates (..., n, 2) of object points (..., n, 3) (eq. 5)."""

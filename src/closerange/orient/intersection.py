@@ -31,7 +31,7 @@ import numpy as np
 
 from ..camera import Camera, collinearity
 from ..exceptions import DegenerateGeometryError, InputError
-from ..lsq import Adjustment, adjust, checked_options
+from ..lsq import Estimate, adjust, checked_options
 
 __all__ = ["Point", "IntersectionModel", "linear_intersection", "refine_point", "intersect"]
 
@@ -40,7 +40,7 @@ _UNIT_CAMERA = Camera(1.0)
 
 
 @dataclass
-class Point:
+class Point(Estimate):
     """Result of :func:`intersect`. Arrays carry the batch dimensions ``(...)``.
 
     Fields
@@ -64,14 +64,6 @@ class Point:
     """
 
     xyz: np.ndarray
-    cov: np.ndarray
-    cofactor: np.ndarray
-    sigma0: np.ndarray
-    residuals: np.ndarray
-    iterations: np.ndarray
-    converged: np.ndarray
-    termination: np.ndarray
-    adjustment: Adjustment
 
     def summary(self):
         """The engine's report plus the coordinates and their standard deviations."""

@@ -63,7 +63,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..exceptions import DatumDefectError, DegenerateGeometryError, InputError
-from ..lsq import Adjustment, adjust, checked_options, in_problem
+from ..lsq import Estimate, adjust, checked_options, in_problem
 from ..rotation import angles_jacobian, orthogonality, orthonormalize, to_angles
 
 __all__ = [
@@ -93,7 +93,7 @@ _W = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
 
 @dataclass
-class RelativeOrientation:
+class RelativeOrientation(Estimate):
     """Result of :func:`relative_orientation`. Arrays carry the batch dimensions ``(...)``.
 
     Fields
@@ -128,14 +128,6 @@ class RelativeOrientation:
 
     R: np.ndarray
     baseline: np.ndarray
-    sigma0: np.ndarray
-    cov: np.ndarray
-    cofactor: np.ndarray
-    residuals: np.ndarray
-    iterations: np.ndarray
-    converged: np.ndarray
-    termination: np.ndarray
-    adjustment: Adjustment
     coplanar: np.ndarray
     alternatives: list
     alternatives_sigma0: list

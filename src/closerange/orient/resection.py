@@ -144,7 +144,7 @@ def _matrix(x):
 # the result
 # --------------------------------------------------------------------------
 @dataclass
-class Orientation:
+class Orientation(lsq.Estimate):
     """Exterior orientation of one image (or a batch, leading dims ``...``).
 
     Attributes
@@ -173,15 +173,7 @@ class Orientation:
 
     R: np.ndarray
     center: np.ndarray
-    sigma0: np.ndarray
-    cov: np.ndarray
-    cofactor: np.ndarray
-    residuals: np.ndarray
-    iterations: np.ndarray
-    converged: np.ndarray
-    termination: np.ndarray
     start: np.ndarray
-    adjustment: lsq.Adjustment
 
     def angles(self, convention="phi-omega-kappa", degrees=False):
         """``(phi, omega, kappa)`` of ``R``, shape (..., 3); see :mod:`closerange.rotation`."""
