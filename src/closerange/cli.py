@@ -69,5 +69,28 @@ def demo_freenet(
         console.print(f"figures: {json_out}")
 
 
+@app.command("bal")
+def bal(
+    path: Path = typer.Argument(..., help="A BAL problem file (plain or .bz2)."),
+    threads: int = typer.Option(1, "--threads", help="Threads for the solver."),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the figures to this JSON file."),
+):
+    """Solve a Bundle Adjustment in the Large problem with its own camera model (Snavely's)."""
+    from .bundle.bal import solve_bal
+    from .io.bal import read_bal
+    from .io.files import write_json_atomic
+
+    try:
+        problem = read_bal(path)
+        with console.status(f"solving {problem.n_cameras} cameras, {problem.n_points} points ..."):
+            result = solve_bal(problem, threads=threads)
+    except CloserangeError as error:
+        _fail(error)
+    console.print(result.summary(), highlight=False, soft_wrap=True)
+    if json_out is not None:
+        write_json_atomic(json_out, result.statistics())
+        console.print(f"figures: {json_out}")
+
+
 def main():
     app()
