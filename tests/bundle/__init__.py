@@ -64,3 +64,83 @@ def observations(net, kind="dlt", noise=0.0, seed=1, trials=None, sigma=None):
     shape = xy.shape if trials is None else (trials,) + xy.shape
     noisy = xy + np.random.default_rng(seed).normal(scale=noise, size=shape) if noise else np.broadcast_to(xy, shape)
     return Observations(net["camera_index"], net["point_index"], noisy, sigma=sigma)
+
+
+def distort(camera_vector, projected):
+    """Measured coordinates ``x`` whose Brown correction ``corrected(x - x0)`` is ``projected`` (reduced to the
+    principal point; Newton on the backward model)."""
+    from closerange.bundle.metric import brown_correction
+
+    c = np.asarray(camera_vector, dtype=float)
+    target = projected
+    d = target.copy()
+    for _ in range(30):
+        corrected, jac, _ = brown_correction(d, c)
+        d = d - np.linalg.solve(jac, (corrected - target)[..., None])[..., 0]
+    return d + c[..., 1:3]
+
+
+def metric_network(m=8, n=40, seed=0, cameras=None, image_camera=None, visibility=1.0):
+    """A convergent ring of m images (rolled by 0/90 degrees in turn) around n points in a box.
+
+    ``cameras`` (c, 10) interior orientations (default one camera, f = 50 mm with Brown
+    distortion); returns the truth and exact measured coordinates (distorted) as a dict.
+    """
+    rng = np.random.default_rng(seed)
+    points = rng.uniform(-5, 5, (n, 3)) * [1.0, 1.0, 0.5]
+    angles = np.linspace(0, 2 * np.pi, m, endpoint=False) + rng.uniform(-0.2, 0.2, m)
+    centers = np.stack([22 * np.cos(angles), 22 * np.sin(angles), rng.uniform(6, 14, m)], axis=-1)
+    R = np.stack([look_at(c, rng.normal(scale=0.3, size=3)) for c in centers])
+    roll = np.where(np.arange(m) % 2 == 0, 0.0, np.pi / 2)
+    Rz = np.stack([[[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]] for a in roll])
+    R = R @ Rz
+    if cameras is None:
+        cameras = np.array([[50.0, 0.05, -0.03, 2e-5, -1e-8, 0.0, 1e-5, -2e-5, 0.0, 0.0]])
+    cameras = np.atleast_2d(np.asarray(cameras, dtype=float))
+    image_camera = np.zeros(m, dtype=int) if image_camera is None else np.asarray(image_camera)
+    visible = np.ones((m, n), dtype=bool)
+    if visibility < 1:
+        visible = rng.uniform(size=(m, n)) < visibility
+        for i in range(n):  # every point in at least 3 images (test set-up only)
+            visible[rng.choice(m, 3, replace=False), i] = True
+    image, point = np.nonzero(visible)
+    u = np.einsum("kji,kj->ki", R[image], points[point] - centers[image])
+    cam = cameras[image_camera[image]]
+    projected = -cam[:, :1] * u[:, :2] / u[:, 2:]
+    xy = distort(cam, projected)
+    return {"points": points, "R": R, "centers": centers, "cameras": cameras, "image_camera": image_camera,
+            "image": image, "point": point, "xy": xy}
+
+
+def perturbed_start(net, seed, degrees=30.0, fraction=0.1):
+    """Rotations off by up to ``degrees`` (random axes), centres by up to ``fraction`` of their distance
+    from the object, points by ``fraction`` of the object's size."""
+    from closerange.bundle._so3 import exp_so3
+
+    rng = np.random.default_rng(seed)
+    m, n = len(net["R"]), len(net["points"])
+    axis = rng.normal(size=(m, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    R0 = exp_so3(axis * np.radians(rng.uniform(0.5, 1.0, (m, 1)) * degrees)) @ net["R"]
+    direction = rng.normal(size=(m, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    C0 = net["centers"] + fraction * np.linalg.norm(net["centers"], axis=1, keepdims=True) * direction * rng.uniform(
+        0.5, 1.0, (m, 1))
+    X0 = net["points"] + fraction * 10.0 * rng.uniform(-1, 1, (n, 3))
+    return R0, C0, X0
+
+
+def synthetic_bal():
+    """benchmarks/_synthetic_bal.py (synthetic BAL problems with known truth), imported by path."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    name = "_synthetic_bal"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[2] / "benchmarks"
+                                                      / "_synthetic_bal.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]

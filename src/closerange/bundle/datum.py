@@ -27,7 +27,9 @@ all points (Meissl's inner constraints, minimum trace of the points'
 covariance) or over a chosen set of datum points (minimum trace over those),
 optionally with the camera rows as in eq. 10 (minimum norm over all unknowns,
 which mixes units). :func:`s_transformation` carries a solution or a
-covariance matrix from one datum to another (Baarda's S-transformation).
+covariance matrix from one datum to another (Baarda's S-transformation);
+:func:`change_datum` applies it to a metric network's points and their
+cofactor matrix exactly (the fitting similarity applied, not linearised).
 """
 from __future__ import annotations
 
@@ -37,8 +39,10 @@ from typing import Callable
 import numpy as np
 
 from ..exceptions import InputError
+from ._so3 import exp_so3
 
-__all__ = ["Datum", "projective", "similarity", "projective_vectors", "similarity_vectors", "s_transformation"]
+__all__ = ["Datum", "projective", "similarity", "projective_vectors", "similarity_vectors", "s_transformation",
+           "change_datum"]
 
 
 @dataclass(frozen=True)
@@ -263,3 +267,87 @@ def s_transformation(G, datum):
     if np.any(np.linalg.matrix_rank(M) < G.shape[-1]):
         raise InputError("s_transformation: the datum unknowns do not fix all datum parameters")
     return np.eye(G.shape[-2]) - G @ np.linalg.solve(M, GW)
+
+
+def change_datum(points, cofactor, reference, datum_points=None, max_iterations=20):
+    """Carry a metric network's points and their cofactor matrix into another datum (S-transformation).
+
+    The new datum is the inner-constraint datum of a 7-parameter similarity
+    over the ``datum_points`` with respect to ``reference``: the points are
+    moved by the similarity that fits them, over the datum points, to the
+    reference in the least squares sense (``G^T W (X_new - reference) = 0``,
+    solved exactly by iterating the linearised fit and applying the
+    similarity exactly), and the cofactor matrix is ``S M Q M^T S^T`` with
+    ``M`` the similarity's linear part and ``S`` Baarda's S-matrix
+    (:func:`s_transformation`) at the new points. The shape (and so every
+    datum-invariant quantity) is unchanged.
+
+    Parameters
+    ----------
+    points : array_like, shape (n, 3)
+        A solution in any datum (e.g. minimal constraints).
+    cofactor : array_like, shape (3 n, 3 n)
+        Its cofactor (or covariance) matrix (``Options(full_point_covariance=True)``).
+    reference : array_like, shape (n, 3)
+        The coordinates the new datum refers to (e.g. the approximations).
+    datum_points : sequence of int, optional
+        The points of the new datum (default all).
+    max_iterations : int
+
+    Returns
+    -------
+    points : ndarray, shape (n, 3)
+    cofactor : ndarray, shape (3 n, 3 n)
+
+    Raises
+    ------
+    InputError
+        Wrong shapes, or datum points that do not fix a similarity.
+
+    Examples
+    --------
+    A triangle moved by 1 in X comes back onto its reference:
+
+    >>> X = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+    >>> moved, Q = change_datum(X + [1.0, 0, 0], np.eye(12), X)
+    >>> bool(np.allclose(moved, X, atol=1e-12)), Q.shape
+    (True, (12, 12))
+    """
+    X = np.array(points, dtype=float)
+    ref = np.asarray(reference, dtype=float)
+    Q = np.asarray(cofactor, dtype=float)
+    n = len(X)
+    if X.shape != (n, 3) or ref.shape != (n, 3) or Q.shape != (3 * n, 3 * n):
+        raise InputError(f"change_datum needs points (n, 3), cofactor (3 n, 3 n) and reference (n, 3), got "
+                         f"{X.shape}, {Q.shape}, {ref.shape}")
+    W = np.zeros((n, 3))
+    W[slice(None) if datum_points is None else list(_points(datum_points))] = 1.0
+    W = W.reshape(-1)
+    M = np.eye(3)
+    for _ in range(max_iterations):
+        centroid, scale = _frame(X[W.reshape(n, 3)[:, 0] > 0], True)
+        G = _similarity_columns(X, centroid, scale)
+        GW = G.T * W
+        normal = GW @ G
+        if np.linalg.matrix_rank(normal) < 7:
+            raise InputError("change_datum: the datum points do not fix the 7 parameters of a similarity")
+        p = np.linalg.solve(normal, GW @ (ref - X).reshape(-1))
+        rotation = exp_so3(scale * p[3:6]) * (1.0 + scale * p[6])
+        X = centroid + p[:3] + (X - centroid) @ rotation.T
+        M = rotation @ M
+        if np.abs(p).max() <= 1e-15 * max(1.0, np.abs(X).max()):
+            break
+    centroid, scale = _frame(X[W.reshape(n, 3)[:, 0] > 0], True)
+    S = s_transformation(_similarity_columns(X, centroid, scale), W)
+    big = np.kron(np.eye(n), M)
+    return X, S @ big @ Q @ big.T @ S.T
+
+
+def _similarity_columns(X, centroid, scale):
+    d = (X - centroid) * scale
+    G = np.zeros(X.shape[:-1] + (3, 7))
+    G[..., :, :3] = np.eye(3)
+    for a, e in enumerate(np.eye(3)):
+        G[..., :, 3 + a] = np.cross(e, d)
+    G[..., :, 6] = d
+    return G.reshape(-1, 7)

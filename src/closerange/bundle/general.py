@@ -26,6 +26,7 @@ from ..camera import Camera, collinearity
 from ..exceptions import DegenerateGeometryError, InputError
 from ..orient.dlt import NAMES as DLT_NAMES
 from ..orient.dlt import _conditioning, dlt_projection
+from ._so3 import exp_so3
 from .solver import Control, Observations, solve
 
 __all__ = ["DLTCameras", "MetricCameras", "projective_start", "general_bundle"]
@@ -77,7 +78,7 @@ class MetricCameras:
 
     def retract(self, state, delta):
         R = state[..., 3:].reshape(state.shape[:-1] + (3, 3))
-        R = _exp_so3(delta[..., 3:]) @ R
+        R = exp_so3(delta[..., 3:]) @ R
         return np.concatenate([state[..., :3] + delta[..., :3], R.reshape(state.shape[:-1] + (9,))], axis=-1)
 
     @staticmethod
@@ -85,19 +86,6 @@ class MetricCameras:
         """Camera states (..., m, 12) from rotations (..., m, 3, 3) and centres (..., m, 3)."""
         R = np.asarray(R, dtype=float)
         return np.concatenate([np.asarray(centers, dtype=float), R.reshape(R.shape[:-2] + (9,))], axis=-1)
-
-
-def _exp_so3(theta):
-    """Rotation matrices exp([theta]x) (Rodrigues), batched."""
-    angle = np.linalg.norm(theta, axis=-1)[..., None, None]
-    K = np.zeros(theta.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -theta[..., 2], theta[..., 1], -theta[..., 0]
-    K = K - np.swapaxes(K, -1, -2)
-    small = angle < 1e-8
-    safe = np.where(small, 1.0, angle)
-    a = np.where(small, 1.0 - angle**2 / 6.0, np.sin(safe) / safe)
-    b = np.where(small, 0.5 - angle**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
-    return np.eye(3) + a * K + b * (K @ K)
 
 
 # --------------------------------------------------------------------------

@@ -1,0 +1,696 @@
+"""The metric bundle: exterior orientation per image, interior orientation and Brown distortion per camera.
+
+The model (:class:`MetricModel`, a block model of :mod:`closerange.bundle.solver`):
+
+* **exterior orientation** per image: the perspective centre and the rotation
+  ``R`` (image -> object, stored as its nine elements, DESIGN.md), updated by
+  a local increment ``R <- exp([theta]x) R`` (a small rotation in the object
+  frame, Rodrigues): no angles, so no singularity at any rotation;
+* **interior orientation** per camera, shared by all its images: ``f, x0,
+  y0`` and the photogrammetric ("backward") Brown distortion ``k1, k2, k3,
+  p1, p2`` with affinity and shear ``b1, b2`` (:class:`closerange.Brown`),
+  each parameter free or fixed per camera (self-calibration);
+* **the observation equation** (choice documented here): the *measured*
+  point is corrected, then compared with the collinearity projection, as
+  PhotoModeler, Australis and DBAT do::
+
+      v = x_proj(X, centre, R, f) - corrected(x_meas - x0; k, p, b)
+
+  with ``x_proj = -f u_xy / u_z``, ``u = R^T (X - centre)`` (Lu Jue eq. 1)
+  and ``corrected`` the Brown formula of DESIGN.md. The Jacobian is exact:
+  the projection's (eq. 5, for the rotation increment ``du/dtheta = R^T
+  [X - centre]x``) and the correction's with respect to ``x0, y0, k1 ... b2``
+  (``dv/dx0 = + d corrected / d x``). The weights are those of the measured
+  coordinates (``1 / sigma^2``), applied to the corrected ones: exact
+  without distortion, and the standard approximation with it (the
+  correction's derivative with respect to the measurement differs from the
+  identity by the distortion's gradient, typically 1e-3 to 1e-2).
+
+The network description (:class:`MetricNetwork`, COLMAP's "config": what
+takes part, what is free, how the datum is fixed), the solver options
+(:class:`closerange.bundle.solver.Options`, frozen, unknown keys rejected)
+and the result (:class:`MetricResult`) are kept apart. The datum is one of
+:class:`DatumType`:
+
+* ``"control"``: control points, fixed or weighted (``Control``), at least 7
+  coordinates; check points (``check``) are held out of the adjustment,
+  intersected from the adjusted images and compared afterwards;
+* ``"minimal"``: exactly 7 fixed coordinates (``Control`` with ``axes``),
+  e.g. X, Y, Z of two points and Z of a third: the datum without constraint
+  on the shape;
+* ``"inner-7"``: the inner constraints of a 7-parameter similarity
+  (:func:`closerange.bundle.datum.similarity`) over all points or
+  ``datum_points``;
+* ``"inner-15"``: the projective datum of DLT networks, refused here (it is
+  :func:`closerange.bundle.general.general_bundle`'s).
+
+References: Lu Jue, eqs. 1 and 5 (collinearity and its derivatives); D. C.
+Brown (1971), Close-range camera calibration; C. S. Fraser (1997), Digital
+camera self-calibration; B. Triggs et al. (2000), Bundle adjustment - a
+modern synthesis.
+"""
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import rotation as rotation_module
+from ..camera import Brown, Camera
+from ..exceptions import DegenerateGeometryError, InputError
+from ..orient.intersection import intersect
+from . import datum as datum_module
+from ._so3 import exp_so3
+from .solver import BundleResult, Control, Observations, Options, checked_options, solve_blocks
+
+__all__ = ["CAMERA_PARAMETERS", "DatumType", "MetricNetwork", "MetricModel", "MetricResult", "metric_bundle",
+           "camera_vector", "camera_from_vector", "brown_correction"]
+
+#: the interior orientation of a camera, in the order of the state
+CAMERA_PARAMETERS = ("f", "x0", "y0", "k1", "k2", "k3", "p1", "p2", "b1", "b2")
+EO_NAMES = ("Xs", "Ys", "Zs", "theta_X", "theta_Y", "theta_Z")
+MIN_DATUM_COORDINATES = 7
+
+
+class DatumType(str, enum.Enum):
+    """How the datum of a network is fixed (module docstring)."""
+
+    CONTROL = "control"
+    MINIMAL = "minimal"
+    INNER_7 = "inner-7"
+    INNER_15 = "inner-15"
+
+
+def camera_vector(camera):
+    """The 10 interior orientation parameters (:data:`CAMERA_PARAMETERS`) of a :class:`closerange.Camera`.
+
+    Examples
+    --------
+    >>> camera_vector(Camera(50.0, 0.1, -0.2, Brown(k1=1e-5))).tolist()
+    [50.0, 0.1, -0.2, 1e-05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    """
+    if not isinstance(camera, Camera):
+        raise InputError(f"cameras must be closerange.Camera objects, got {type(camera).__name__}")
+    d = camera.distortion or Brown()
+    return np.array([camera.f, camera.x0, camera.y0, d.k1, d.k2, d.k3, d.p1, d.p2, d.b1, d.b2], dtype=float)
+
+
+def camera_from_vector(values):
+    """A :class:`closerange.Camera` from the 10 parameters (inverse of :func:`camera_vector`)."""
+    v = [float(x) for x in np.asarray(values, dtype=float)]
+    distortion = Brown(*v[3:]) if any(v[3:]) else None
+    return Camera(v[0], v[1], v[2], distortion)
+
+
+def brown_correction(d, camera):
+    """Brown's backward correction and its derivatives (DESIGN.md), batched.
+
+    Parameters
+    ----------
+    d : array_like, shape (..., 2)
+        Measured coordinates reduced to the principal point, ``x - x0``.
+    camera : array_like, shape (..., 10)
+        Interior orientation (:data:`CAMERA_PARAMETERS`).
+
+    Returns
+    -------
+    corrected : ndarray, shape (..., 2)
+    d_measured : ndarray, shape (..., 2, 2)
+        ``d corrected / d d``.
+    d_parameters : ndarray, shape (..., 2, 7)
+        ``d corrected / d (k1, k2, k3, p1, p2, b1, b2)``.
+
+    Examples
+    --------
+    >>> c, _, _ = brown_correction([10.0, 0.0], [50, 0, 0, 1e-4, 0, 0, 0, 0, 0, 0])
+    >>> c.round(12).tolist()  # 10 + 10 * 1e-4 * 100
+    [10.1, 0.0]
+    """
+    d = np.asarray(d, dtype=float)
+    c = np.asarray(camera, dtype=float)
+    k1, k2, k3, p1, p2, b1, b2 = (c[..., i] for i in range(3, 10))
+    dx, dy = d[..., 0], d[..., 1]
+    ax = (1.0 + b1) * dx + b2 * dy
+    ay = dy
+    r2 = ax * ax + ay * ay
+    K = r2 * (k1 + r2 * (k2 + r2 * k3))
+    Kp2 = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3))  # 2 dK / d r^2
+    cx = ax * (1.0 + K) + p1 * (r2 + 2 * ax * ax) + 2 * p2 * ax * ay
+    cy = ay * (1.0 + K) + 2 * p1 * ax * ay + p2 * (r2 + 2 * ay * ay)
+    cx_ax = 1.0 + K + ax * ax * Kp2 + 6 * p1 * ax + 2 * p2 * ay
+    cx_ay = ax * ay * Kp2 + 2 * p1 * ay + 2 * p2 * ax
+    cy_ax = cx_ay
+    cy_ay = 1.0 + K + ay * ay * Kp2 + 2 * p1 * ax + 6 * p2 * ay
+    one = 1.0 + b1
+    d_measured = np.stack([np.stack([cx_ax * one, cx_ax * b2 + cx_ay], -1),
+                           np.stack([cy_ax * one, cy_ax * b2 + cy_ay], -1)], -2)
+    d_parameters = np.stack([
+        np.stack([ax * r2, ax * r2**2, ax * r2**3, r2 + 2 * ax * ax, 2 * ax * ay, cx_ax * dx, cx_ax * dy], -1),
+        np.stack([ay * r2, ay * r2**2, ay * r2**3, 2 * ax * ay, r2 + 2 * ay * ay, cy_ax * dx, cy_ax * dy], -1),
+    ], -2)
+    return np.stack([cx, cy], -1), d_measured, d_parameters
+
+
+# --------------------------------------------------------------------------
+# the model for the solver
+# --------------------------------------------------------------------------
+class MetricModel:
+    """Images (exterior orientation) and cameras (interior orientation, Brown) for the bundle solver.
+
+    State ``(images (B, m, 12), cameras (B, c, 10))``: ``(Xs, Ys, Zs, a1 ...
+    c3)`` per image, :data:`CAMERA_PARAMETERS` per camera. Outer unknowns:
+    ``(dXs, dYs, dZs, theta)`` of every image, then the free camera
+    parameters (camera by camera). Observation equation: module docstring.
+
+    Parameters
+    ----------
+    image_camera : (m,) int
+        The camera of each image.
+    free : (c, 10) bool
+        Free interior orientation parameters.
+    image : (k,) int
+        The image of each observation.
+    xy : (B, k, 2)
+        Measured image coordinates.
+    """
+
+    def __init__(self, image_camera, free, image, xy):
+        self.image_camera = np.asarray(image_camera, dtype=np.int64)
+        self.free = np.asarray(free, dtype=bool)
+        self.image, self.xy = np.asarray(image, dtype=np.int64), xy
+        m, c = len(self.image_camera), len(self.free)
+        self.m, self.n_cameras = m, c
+        self.camera = self.image_camera[self.image]
+        # outer unknowns: 6 per image, then the free camera parameters
+        camera_column = np.full((c, 10), -1, dtype=np.int64)
+        camera_column[self.free] = 6 * m + np.arange(int(self.free.sum()))
+        self.camera_column = camera_column
+        self.calibrated = np.flatnonzero(self.free.any(axis=0))  # parameters free in some camera
+        P = 6 * m + int(self.free.sum())
+        cols = camera_column[self.camera][:, self.calibrated]
+        self.columns = np.concatenate([6 * self.image[:, None] + np.arange(6), np.where(cols >= 0, cols, P)],
+                                      axis=1)
+        self.image_of = self.image
+        self.image_columns = 6 * np.arange(m)[:, None] + np.arange(6)
+        self.names = tuple(f"{name}[{j}]" for j in range(m) for name in EO_NAMES) + tuple(
+            f"{CAMERA_PARAMETERS[p]}[{j}]" for j, p in zip(*np.nonzero(self.free)))
+        self.camera_names = EO_NAMES
+        calibration = "fixed interior orientation" if not self.free.any() else \
+            "self-calibration of " + ", ".join(CAMERA_PARAMETERS[p] for p in self.calibrated)
+        self.title = (f"metric bundle, {m} images, {c} camera(s), {calibration} "
+                      "(collinearity, local rotation increments, Brown backward distortion)")
+
+    def project(self, images, cameras, points):
+        """Projection ``x_proj`` (B, k, 2), ``u_z`` (B, k) and the pieces of the Jacobian."""
+        img = images[:, self.image]
+        R = img[..., 3:].reshape(img.shape[:-1] + (3, 3))
+        D = points - img[..., :3]
+        u = (np.swapaxes(R, -1, -2) @ D[..., None])[..., 0]
+        f = cameras[:, self.camera, 0]
+        proj = -f[..., None] * u[..., :2] / u[..., 2:]
+        return proj, u[..., 2], R, D, f
+
+    def residuals(self, state, points, jacobians=True):
+        images, cameras = state
+        proj, uz, R, D, f = self.project(images, cameras, points)
+        cam = cameras[:, self.camera]
+        corrected, d_measured, d_parameters = brown_correction(self.xy - cam[..., 1:3], cam)
+        v = proj - corrected
+        if not jacobians:
+            return v
+        zero = np.zeros_like(uz)
+        G = np.stack([np.stack([-f, zero, -proj[..., 0]], -1), np.stack([zero, -f, -proj[..., 1]], -1)],
+                     -2) / uz[..., None, None]  # d proj / d u
+        GRt = G @ np.swapaxes(R, -1, -2)  # d proj / d X
+        Dx = np.zeros(D.shape + (3,))
+        Dx[..., 0, 1], Dx[..., 0, 2], Dx[..., 1, 2] = -D[..., 2], D[..., 1], -D[..., 0]
+        Dx = Dx - np.swapaxes(Dx, -1, -2)  # [D]x
+        d_camera = np.concatenate([(proj / f[..., None])[..., None], d_measured, -d_parameters], axis=-1)
+        Jc = np.concatenate([-GRt, GRt @ Dx, d_camera[..., self.calibrated]], axis=-1)
+        return v, Jc, GRt
+
+    def retract(self, state, delta):
+        images, cameras = state
+        B, m = images.shape[:2]
+        d_img = delta[:, :6 * m].reshape(B, m, 6)
+        R = exp_so3(d_img[..., 3:]) @ images[..., 3:].reshape(B, m, 3, 3)
+        images = np.concatenate([images[..., :3] + d_img[..., :3], R.reshape(B, m, 9)], axis=-1)
+        cameras = cameras.copy()
+        cameras[:, self.free] += delta[:, 6 * m:]
+        return images, cameras
+
+    def datum_vectors(self, datum, state, points):
+        images = state[0]
+        G_images, G_points = datum.vectors(images, points)
+        B, d = len(points), G_images.shape[-1]
+        G = np.zeros((B, len(self.names), d))
+        G[:, :6 * self.m] = np.broadcast_to(G_images, (B, self.m, 6, d)).reshape(B, 6 * self.m, d)
+        return G, G_points
+
+    def state_norm(self, state):
+        images, cameras = state
+        return np.sqrt(np.sum(images**2, axis=(1, 2)) + np.sum((cameras * self.free) ** 2, axis=(1, 2)))
+
+
+# --------------------------------------------------------------------------
+# the network description
+# --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class MetricNetwork:
+    """What takes part in a metric bundle, what is free and how the datum is fixed.
+
+    Fields
+    ------
+    observations : closerange.bundle.solver.Observations
+        ``camera`` is the *image* of each observation; ``xy`` (..., k, 2) mm,
+        ``sigma`` per coordinate (mm).
+    image_camera : sequence of int, (m,)
+        The camera (interior orientation) of each image; images sharing a
+        camera share its parameters.
+    cameras : sequence of closerange.Camera, (c,)
+        Interior orientations: known values, or approximations of the free ones.
+    free : sequence of sequences of str, optional
+        Per camera the free parameters (of :data:`CAMERA_PARAMETERS`), or one
+        sequence for every camera; default none (fixed interior orientation).
+    control : closerange.bundle.solver.Control, optional
+        Control points, ``"fixed"`` or ``"weighted"``, with ``axes`` for
+        minimal constraints.
+    check : (index (h,), XYZ (h, 3)), optional
+        Check points: their image observations are held out of the
+        adjustment; afterwards they are intersected and compared with XYZ.
+    datum : DatumType or str
+        ``"control"`` (default), ``"minimal"``, ``"inner-7"``, ``"inner-15"``.
+    datum_points : sequence of int, optional
+        The points of the inner constraints (default all).
+    """
+
+    observations: Observations
+    image_camera: tuple
+    cameras: tuple
+    free: tuple = ()
+    control: Control | None = None
+    check: tuple | None = None
+    datum: DatumType = DatumType.CONTROL
+    datum_points: tuple | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.observations, Observations):
+            raise InputError("network observations must be a closerange.bundle.solver.Observations")
+        try:
+            kind = DatumType(self.datum)
+        except ValueError:
+            raise InputError(f"datum must be one of {[d.value for d in DatumType]}, got {self.datum!r}") from None
+        object.__setattr__(self, "datum", kind)
+        cameras = tuple(self.cameras) if not isinstance(self.cameras, Camera) else (self.cameras,)
+        for j, camera in enumerate(cameras):
+            if not isinstance(camera, Camera):
+                raise InputError(f"network camera {j} must be a closerange.Camera, got {type(camera).__name__}")
+        object.__setattr__(self, "cameras", cameras)
+        image_camera = np.asarray(self.image_camera)
+        if image_camera.ndim != 1 or not np.issubdtype(image_camera.dtype, np.integer):
+            raise InputError("image_camera must be a 1-D sequence of camera indices, one per image")
+        if image_camera.size and (image_camera.min() < 0 or image_camera.max() >= len(cameras)):
+            bad = int(np.flatnonzero((image_camera < 0) | (image_camera >= len(cameras)))[0])
+            raise InputError(f"image {bad} refers to camera {int(image_camera[bad])}, but there are "
+                             f"{len(cameras)} cameras")
+        object.__setattr__(self, "image_camera", tuple(int(j) for j in image_camera))
+        object.__setattr__(self, "free", tuple(tuple(names) for names in self._free_names(len(cameras))))
+        if self.control is not None and not isinstance(self.control, Control):
+            raise InputError("control must be a closerange.bundle.solver.Control or None")
+        if self.control is not None and self.control.mode == "reset":
+            raise InputError("control mode 'reset' belongs to the DLT free network; use 'fixed' or 'weighted'")
+        self._check_datum(kind)
+
+    def _free_names(self, c):
+        free = self.free
+        if isinstance(free, str):
+            free = (free,)
+        free = tuple(free)
+        if free and all(isinstance(name, str) for name in free):
+            free = (free,) * c
+        if not free:
+            free = ((),) * c
+        if len(free) != c:
+            raise InputError(f"free must list the free parameters of each of the {c} cameras (or one list for all), "
+                             f"got {len(free)} lists")
+        for j, names in enumerate(free):
+            for name in names:
+                if name not in CAMERA_PARAMETERS:
+                    raise InputError(f"free parameter {name!r} of camera {j} is not one of {CAMERA_PARAMETERS}")
+        return free
+
+    def _check_datum(self, kind):
+        control = self.control
+        if kind is DatumType.INNER_15:
+            raise InputError("datum 'inner-15' (15 projective inner constraints) is the datum of DLT networks: use "
+                             "closerange.bundle.general.general_bundle; a metric network takes 'inner-7'")
+        coordinates = 0 if control is None else int(np.sum(
+            np.ones((len(np.asarray(control.index)), 3)) if control.axes is None else np.asarray(control.axes)))
+        if kind is DatumType.CONTROL and coordinates < MIN_DATUM_COORDINATES:
+            raise InputError(f"the network has no datum: its control gives {coordinates} coordinates, a metric "
+                             f"network needs at least {MIN_DATUM_COORDINATES} (3 control points), or datum "
+                             "'minimal' (7 fixed coordinates) or 'inner-7' (inner constraints)")
+        if kind is DatumType.MINIMAL and (control is None or control.mode != "fixed"
+                                          or coordinates != MIN_DATUM_COORDINATES):
+            raise InputError("datum 'minimal' needs exactly 7 fixed coordinates: Control(index, XYZ, mode='fixed', "
+                             f"axes=...), got {coordinates} {'fixed' if control is None else control.mode} "
+                             "coordinates")
+        if kind is DatumType.INNER_7 and control is not None and control.mode == "fixed":
+            raise InputError("datum 'inner-7' (inner constraints) and fixed control points exclude each other; "
+                             "give weighted control or none")
+        if kind is not DatumType.INNER_7 and self.datum_points is not None:
+            raise InputError("datum_points belong to datum 'inner-7'")
+
+    def free_mask(self):
+        """(c, 10) bool: the free interior orientation parameters."""
+        mask = np.zeros((len(self.cameras), len(CAMERA_PARAMETERS)), dtype=bool)
+        for j, names in enumerate(self.free):
+            mask[j, [CAMERA_PARAMETERS.index(name) for name in names]] = True
+        return mask
+
+
+# --------------------------------------------------------------------------
+# the result
+# --------------------------------------------------------------------------
+@dataclass
+class MetricResult:
+    """Result of :func:`metric_bundle` (batch dimensions ``...``).
+
+    Fields
+    ------
+    R : (..., m, 3, 3)
+        Image -> object rotations.
+    centers : (..., m, 3)
+        Perspective centres.
+    cameras : (..., c, 10)
+        Interior orientations (:data:`CAMERA_PARAMETERS`); :meth:`camera` gives one as a Camera.
+    points : (..., n, 3)
+        Object points (check points: NaN, see ``check_points``).
+    parameter_names : tuple
+        The outer unknowns: ``(Xs, Ys, Zs, theta_X, theta_Y, theta_Z)`` per image, then the
+        free camera parameters.
+    cov : (..., P, P)
+        A posteriori covariance ``sigma0^2 Q`` of the outer unknowns (``cofactor``: Q).
+    eo_cov : (..., m, 6, 6)
+        Of ``(Xs, Ys, Zs, theta)`` per image (m, rad).
+    camera_cov : (..., c, 10, 10)
+        Of the interior orientation (zero rows for fixed parameters).
+    point_cov : (..., n, 3, 3)
+    sigma0, redundancy, residuals (..., k, 2)
+        ``residuals``: of the observations that took part (``observation_index``).
+    check_ids : (h,) ; check_points (..., h, 3) ; check_differences (..., h, 3)
+        Check points: intersected from the adjusted images, minus the given coordinates.
+    observation_index : (k,)
+        Which of the network's observations took part (check points held out).
+    adjustment : closerange.bundle.solver.BundleResult
+        The solver's result (statistics, iterations, summary).
+    """
+
+    R: np.ndarray
+    centers: np.ndarray
+    cameras: np.ndarray
+    points: np.ndarray
+    parameter_names: tuple
+    cov: np.ndarray
+    cofactor: np.ndarray
+    eo_cov: np.ndarray
+    camera_cov: np.ndarray
+    point_cov: np.ndarray
+    sigma0: np.ndarray
+    redundancy: np.ndarray
+    residuals: np.ndarray
+    check_ids: np.ndarray
+    check_points: np.ndarray
+    check_differences: np.ndarray
+    observation_index: np.ndarray
+    free: np.ndarray
+    converged: np.ndarray
+    iterations: np.ndarray
+    termination: np.ndarray
+    adjustment: BundleResult = field(repr=False)
+
+    def camera(self, j=0):
+        """Camera ``j`` as a :class:`closerange.Camera` (a single problem)."""
+        if np.ndim(self.sigma0):
+            raise InputError("camera() takes the result of a single problem, not a batch")
+        return camera_from_vector(self.cameras[j])
+
+    def angles(self, convention="phi-omega-kappa", degrees=False):
+        """(..., m, 3) rotation angles, see :mod:`closerange.rotation`."""
+        return rotation_module.to_angles(self.R, convention, degrees)
+
+    def correlations(self):
+        """Correlation matrix (..., P, P) of the outer unknowns."""
+        s = np.sqrt(np.diagonal(self.cov, axis1=-2, axis2=-1))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return self.cov / (s[..., :, None] * s[..., None, :])
+
+    @property
+    def check_rmse(self):
+        """(..., 3) RMS of the check point differences per axis."""
+        return np.sqrt(np.mean(self.check_differences**2, axis=-2))
+
+    def statistics(self):
+        """The figures as a JSON-serialisable dict: the solver's, plus cameras and check points."""
+        s = self.adjustment.statistics()
+        if np.ndim(self.sigma0) == 0:
+            std = np.sqrt(np.clip(np.diagonal(self.camera_cov, axis1=-2, axis2=-1), 0.0, None))
+            s["interior_orientation"] = [
+                {name: {"value": float(self.cameras[j, p]), "std": float(std[j, p]) if self.free[j, p] else None}
+                 for p, name in enumerate(CAMERA_PARAMETERS)} for j in range(len(self.cameras))]
+            s["check_points"] = [{"id": int(i), "dX": d[0], "dY": d[1], "dZ": d[2]}
+                                 for i, d in zip(self.check_ids, self.check_differences.tolist())]
+            s["check_rmse"] = self.check_rmse.tolist() if len(self.check_ids) else None
+        return s
+
+    def summary(self):
+        """The solver's report, then the interior orientation (value +- std) and the check points."""
+        lines = [self.adjustment.summary()]
+        if np.ndim(self.sigma0) == 0:
+            std = np.sqrt(np.clip(np.diagonal(self.camera_cov, axis1=-2, axis2=-1), 0.0, None))
+            lines += ["", "  interior orientation (value +- a posteriori std; fixed: no std)"]
+            for j in range(len(self.cameras)):
+                parts = [f"{name} {self.cameras[j, p]:.6g}" + (f" +- {std[j, p]:.2g}" if self.free[j, p] else "")
+                         for p, name in enumerate(CAMERA_PARAMETERS) if self.free[j, p] or self.cameras[j, p] != 0]
+                lines.append(f"    camera {j}: " + ", ".join(parts))
+            if len(self.check_ids):
+                rmse = self.check_rmse
+                lines.append(f"  check points: {len(self.check_ids)}, RMS of computed - given "
+                             f"X {rmse[0]:.4g}, Y {rmse[1]:.4g}, Z {rmse[2]:.4g}")
+        return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------
+# the public function
+# --------------------------------------------------------------------------
+def metric_bundle(network, R, centers, points, options=None):
+    """Metric bundle adjustment with self-calibration (module docstring).
+
+    Parameters
+    ----------
+    network : MetricNetwork
+    R : array_like, shape (..., m, 3, 3)
+        Approximate rotations image -> object (any angles).
+    centers : array_like, shape (..., m, 3)
+        Approximate perspective centres.
+    points : array_like, shape (..., n, 3)
+        Approximate object points (control and check points included; their
+        given coordinates replace them).
+    options : closerange.bundle.solver.Options or dict, optional
+        Default: Levenberg-Marquardt, ``step_tolerance`` 1e-8.
+
+    Returns
+    -------
+    MetricResult
+
+    Raises
+    ------
+    InputError
+        Bad shapes or values, an image with fewer than 3 points, a free point
+        in fewer than 2 images, no datum (each naming the images or points).
+    DegenerateGeometryError
+        A point behind an image at the approximations (naming both).
+    DatumDefectError
+        Normal equations that stay singular: the message says how many
+        parameters are not determined.
+
+    References
+    ----------
+    Lu Jue, eqs. 1, 5. D. C. Brown (1971). B. Triggs et al. (2000).
+
+    Examples
+    --------
+    Four images of 12 points, three control points fixed, noise-free, from
+    approximations 5 degrees and 0.5 m off:
+
+    >>> from closerange.rotation import from_angles
+    >>> rng = np.random.default_rng(0)
+    >>> XYZ = rng.uniform(-5, 5, (12, 3))
+    >>> angles = [[0, 0, 0], [30, 0, 90], [0, -30, 180], [-30, 0, 270]]
+    >>> R = from_angles(*np.array(angles, float).T, degrees=True)
+    >>> centers = np.array([[0, 0, 30.0], [15, 0, 26], [0, 15, 26], [-15, 0, 26]])
+    >>> cam = Camera(50.0)
+    >>> xy = cam.project(R, centers, XYZ)  # (4, 12, 2)
+    >>> obs = Observations(np.repeat(np.arange(4), 12), np.tile(np.arange(12), 4), xy.reshape(-1, 2))
+    >>> network = MetricNetwork(obs, (0, 0, 0, 0), (cam,), control=Control([0, 1, 2], XYZ[:3]))
+    >>> R0 = from_angles(*(np.array(angles, float) + 5).T, degrees=True)
+    >>> result = metric_bundle(network, R0, centers + 0.5, XYZ + 0.3)
+    >>> bool(result.converged), float(np.abs(result.points - XYZ).max()) < 1e-9
+    (True, True)
+    """
+    if not isinstance(network, MetricNetwork):
+        raise InputError("network must be a closerange.bundle.metric.MetricNetwork")
+    options = checked_options(options, Options(method="levenberg-marquardt", step_tolerance=1e-8))
+    obs = network.observations
+    m = len(network.image_camera)
+    R = _array(R, "R", (m, 3, 3), "images")
+    centers = _array(centers, "centers", (m, 3), "images")
+    points = np.asarray(points, dtype=float)
+    if points.ndim < 2 or points.shape[-1] != 3:
+        raise InputError(f"points must have shape (..., n, 3), got {points.shape}")
+    n = points.shape[-2]
+    image = np.asarray(obs.camera)
+    point = np.asarray(obs.point)
+    check_ids, check_XYZ = _check_points(network.check, n)
+    keep = ~np.isin(point, check_ids)
+    sigma = obs.sigma
+    if sigma is not None and np.ndim(sigma) > 0 and np.shape(sigma)[-1:] == (2,) and np.ndim(sigma) >= 2 and \
+            np.shape(sigma)[-2] == len(point):
+        sigma = np.asarray(sigma)[..., keep, :]
+    elif sigma is not None and np.ndim(sigma) > 0 and np.shape(sigma)[-1] == len(point):
+        sigma = np.asarray(sigma)[..., keep]
+    xy = np.asarray(obs.xy, dtype=float)
+    if xy.ndim < 2 or xy.shape[-2:] != (len(point), 2):
+        raise InputError(f"observations.xy must have shape (..., {len(point)}, 2), got {xy.shape}")
+    used = Observations(image[keep], point[keep], xy[..., keep, :], sigma)
+    free = network.free_mask()
+    cameras = np.stack([camera_vector(c) for c in network.cameras])
+    batch = np.broadcast_shapes(R.shape[:-3], centers.shape[:-2], points.shape[:-2], xy.shape[:-2])
+    B = int(np.prod(batch))
+
+    def flat(a, tail):
+        return np.broadcast_to(a, batch + tail).reshape((B,) + tail).astype(float)
+
+    images = np.concatenate([flat(centers, (m, 3)), flat(R, (m, 3, 3)).reshape(B, m, 9)], axis=-1)
+    state = (images, np.broadcast_to(cameras, (B,) + cameras.shape).copy())
+    image_index = np.asarray(used.camera)
+    if image_index.size and (image_index.min() < 0 or image_index.max() >= m):
+        raise InputError(f"observations.camera refers to image {int(image_index.max())}, but there are {m} images")
+    model = MetricModel(network.image_camera, free, image_index, flat(used.xy, (len(image_index), 2)))
+    flat_points = flat(points, (n, 3))
+    _check_in_front(model, state, flat_points, used, network.control, batch)
+    datum = None
+    if network.datum is DatumType.INNER_7:
+        datum = datum_module.similarity(points=network.datum_points)
+    adjustment = solve_blocks(model, state, flat_points.reshape(batch + (n, 3)), used,
+                              control=network.control, datum=datum, options=options, batch_shapes=[batch],
+                              inactive=check_ids)
+    if datum is None:
+        adjustment.datum = {DatumType.CONTROL: "control points", DatumType.MINIMAL: "minimal constraints "
+                            "(7 fixed coordinates)"}[network.datum]
+    return _result(network, model, adjustment, check_ids, check_XYZ, np.flatnonzero(keep), obs, batch)
+
+
+def _array(value, name, tail, what):
+    a = np.asarray(value, dtype=float)
+    if a.ndim < len(tail) or a.shape[-len(tail):] != tail:
+        raise InputError(f"{name} must have shape (..., {', '.join(map(str, tail))}) for the {tail[0]} {what}, "
+                         f"got {a.shape}")
+    if not np.isfinite(a).all():
+        raise InputError(f"{name} contains NaN or infinite values")
+    return a
+
+
+def _check_points(check, n):
+    if check is None:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    try:
+        index, XYZ = check
+    except (TypeError, ValueError):
+        raise InputError("check must be a pair (point indices (h,), coordinates (h, 3))") from None
+    index = np.asarray(index)
+    XYZ = np.asarray(XYZ, dtype=float)
+    if index.ndim != 1 or not np.issubdtype(index.dtype, np.integer) or XYZ.shape != (len(index), 3):
+        raise InputError(f"check must be point indices (h,) and coordinates (h, 3), got shapes {index.shape}, "
+                         f"{XYZ.shape}")
+    if index.size and (index.min() < 0 or index.max() >= n):
+        raise InputError(f"check point {int(index[(index < 0) | (index >= n)][0])} is not one of the {n} points")
+    return index.astype(np.int64), XYZ
+
+
+def _check_in_front(model, state, points, obs, control, batch):
+    X = points.copy()
+    if control is not None:
+        X[:, np.asarray(control.index)] = np.broadcast_to(np.asarray(control.XYZ, dtype=float),
+                                                          X[:, np.asarray(control.index)].shape)
+    _, uz, _, _, _ = model.project(state[0], state[1], X[:, np.asarray(obs.point)])
+    behind = ~(uz < 0)
+    if behind.any():
+        b, o = np.argwhere(behind)[0]
+        where = "" if not batch else f" in problem {int(b)}"
+        raise DegenerateGeometryError(
+            f"point {int(obs.point[o])} lies behind image {int(obs.camera[o])} at the approximations{where}: check "
+            "the approximate orientation, the point numbering and the image axes (x right, y up)")
+
+
+def _result(network, model, adjustment, check_ids, check_XYZ, kept, obs, batch):
+    B = int(np.prod(batch))
+    m, c = model.m, model.n_cameras
+    images = np.reshape(adjustment.state[0], (B, m, 12))
+    cameras = np.reshape(adjustment.state[1], (B, c, 10))
+    Q = np.reshape(adjustment.camera_cofactor, (B,) + adjustment.camera_cofactor.shape[-2:])
+    sigma0 = np.reshape(adjustment.sigma0, (B,))
+    cov = sigma0[:, None, None] ** 2 * Q
+    eo = np.stack([cov[:, 6 * j:6 * j + 6, 6 * j:6 * j + 6] for j in range(m)], axis=1) if m else np.zeros((B, 0, 6, 6))
+    camera_cov = np.zeros((B, c, 10, 10))
+    free = model.free
+    for j in range(c):  # a loop over cameras (a handful), not over observations
+        cols = model.camera_column[j][free[j]]
+        params = np.flatnonzero(free[j])
+        camera_cov[:, j, params[:, None], params[None, :]] = cov[:, cols[:, None], cols[None, :]]
+    R = images[..., 3:].reshape(B, m, 3, 3)
+    centers = images[..., :3]
+    points = np.reshape(adjustment.points, (B, -1, 3)).copy()
+    check_points = _intersect_checks(obs, check_ids, R, centers, cameras, model.image_camera, B)
+    points[:, check_ids] = check_points
+    differences = check_points - check_XYZ
+    point_cov = np.reshape(adjustment.point_cov, (B, -1, 3, 3)).copy()
+    point_cov[:, check_ids] = np.nan
+
+    def shape(a):
+        return np.reshape(a, batch + np.shape(a)[1:])
+
+    return MetricResult(
+        R=shape(R), centers=shape(centers), cameras=shape(cameras), points=shape(points),
+        parameter_names=model.names, cov=shape(cov), cofactor=shape(Q), eo_cov=shape(eo),
+        camera_cov=shape(camera_cov), point_cov=shape(point_cov), sigma0=adjustment.sigma0,
+        redundancy=adjustment.redundancy, residuals=adjustment.residuals, check_ids=check_ids,
+        check_points=shape(check_points), check_differences=shape(differences), observation_index=kept,
+        free=free, converged=adjustment.converged, iterations=adjustment.iterations,
+        termination=adjustment.termination, adjustment=adjustment)
+
+
+def _intersect_checks(obs, check_ids, R, centers, cameras, image_camera, B):
+    """Check points (B, h, 3) intersected from the adjusted images (corrected, normalised coordinates)."""
+    h, m = len(check_ids), R.shape[1]
+    if h == 0:
+        return np.zeros((B, 0, 3))
+    point = np.asarray(obs.point)
+    image = np.asarray(obs.camera)
+    which = np.flatnonzero(np.isin(point, check_ids))
+    slot = np.searchsorted(np.sort(check_ids), point[which])
+    order = np.argsort(check_ids)
+    row = order[slot]
+    xy = np.broadcast_to(np.asarray(obs.xy, dtype=float), (B,) + np.shape(obs.xy)[-2:])[:, which]
+    cam = cameras[:, np.asarray(image_camera)[image[which]]]
+    corrected, _, _ = brown_correction(xy - cam[..., 1:3], cam)
+    rays = np.full((B, h, m, 2), np.nan)
+    rays[:, row, image[which]] = corrected / cam[..., :1]  # direction (c / f, -1) for Camera(1)
+    observed = np.zeros((h, m), dtype=bool)
+    observed[row, image[which]] = True
+    if (observed.sum(axis=1) < 2).any():
+        bad = int(check_ids[np.flatnonzero(observed.sum(axis=1) < 2)[0]])
+        raise InputError(f"check point {bad} is observed in fewer than 2 images and cannot be intersected")
+    point = intersect(rays, R[:, None], centers[:, None], Camera(1.0), observed=observed)
+    return np.reshape(point.xyz, (B, h, 3))
