@@ -4,6 +4,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 
 def _run(*args, cwd):
@@ -60,3 +61,22 @@ def test_demo_freenet_writes_the_issue_json(tmp_path):
         # the paper's finding: the free network's internal error is smaller
         assert f["cases"][case]["free_network"]["internal_cm"] < f["cases"][case]["particular"]["internal_cm"]
     assert "paper" in out.stdout
+
+
+def test_bal_command_solves_a_real_file_and_writes_the_figures(tmp_path):
+    from pathlib import Path
+
+    from closerange.io.bal import cost, read_bal
+
+    path = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "bal" / "dubrovnik-3-7-pre.txt"
+    out = _run("bal", str(path), "--json", "b.json", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    f = json.loads((tmp_path / "b.json").read_text())
+    assert (f["cameras"], f["points"], f["observations"]) == (3, 7, 19)
+    # the initial cost is Ceres' convention on the file as read; the 19 observations fit exactly at the end
+    assert f["initial_cost"] == pytest.approx(cost(read_bal(path)), rel=1e-12)
+    assert f["final_cost"] < 1e-12 * f["initial_cost"] and f["iterations"] >= 1 and f["time_s"] > 0
+    bad = tmp_path / "bad.txt"
+    bad.write_text("1 1 1\n0 0 1.0\n")
+    out = _run("bal", str(bad), cwd=tmp_path)
+    assert out.returncode == 1 and "bad.txt" in out.stdout and "Traceback" not in out.stdout + out.stderr
