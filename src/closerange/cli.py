@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
 import typer
 from rich.console import Console
 
@@ -20,6 +21,16 @@ def _fail(error):
     raise typer.Exit(1)
 
 
+def _report(result, json_out):
+    """Print a result's summary and write its statistics as JSON (atomically)."""
+    from .io.files import write_json_atomic
+
+    console.print(result.summary(), highlight=False, soft_wrap=True)
+    if json_out is not None:
+        write_json_atomic(json_out, result.statistics())
+        console.print(f"figures: {json_out}")
+
+
 @demo.command("house")
 def demo_house(
     noise: float = typer.Option(0.1, "--noise", help="Image noise sigma in mm (the paper: 0.1)."),
@@ -28,7 +39,6 @@ def demo_house(
     plot: Path = typer.Option(Path("house-check-points.png"), "--plot", help="PNG of the check-point errors (Figure 2)."),
 ):
     """Lu Jue's case study: the house, 4 oblique images, 3 control points."""
-    from .io.files import write_json_atomic
     from .report.plots import check_point_errors
     from .simulate.house import EDGES, study
 
@@ -36,16 +46,13 @@ def demo_house(
         result = study(noise_mm=noise, seed=seed)
     except CloserangeError as error:
         _fail(error)
-    console.print(result.summary(), highlight=False, soft_wrap=True)
+    _report(result, json_out)
     h = result.house
     xyz = dict(zip(h.point_ids, h.points))
     check_point_errors([xyz[i] for i in result.check_ids], result.check_differences_mm, result.check_ids, plot,
                        control=[xyz[i] for i in h.control_ids], centers=h.centers,
                        edges=[(xyz[a], xyz[b]) for a, b in EDGES], title=f"House check points, noise {noise:g} mm")
-    console.print(f"\nplot: {plot}")
-    if json_out is not None:
-        write_json_atomic(json_out, result.statistics())
-        console.print(f"figures: {json_out}")
+    console.print(f"plot: {plot}")
 
 
 @demo.command("freenet")
@@ -55,7 +62,6 @@ def demo_freenet(
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write the figures to this JSON file."),
 ):
     """Okamoto's simulation: 3 convergent images, DLT particular solution and the general free network."""
-    from .io.files import write_json_atomic
     from .simulate.freenet import study
 
     try:
@@ -63,10 +69,7 @@ def demo_freenet(
             result = study(seeds=seeds, seed=seed)
     except CloserangeError as error:
         _fail(error)
-    console.print(result.summary(), highlight=False, soft_wrap=True)
-    if json_out is not None:
-        write_json_atomic(json_out, result.statistics())
-        console.print(f"figures: {json_out}")
+    _report(result, json_out)
 
 
 @app.command("bal")
@@ -76,20 +79,23 @@ def bal(
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write the figures to this JSON file."),
 ):
     """Solve a Bundle Adjustment in the Large problem with its own camera model (Snavely's)."""
-    from .bundle.bal import solve_bal
+    from rich.progress import Progress, TextColumn, TimeElapsedColumn
+
+    from .bundle.bal import BAL_OPTIONS, solve_bal
     from .io.bal import read_bal
-    from .io.files import write_json_atomic
 
     try:
         problem = read_bal(path)
-        with console.status(f"solving {problem.n_cameras} cameras, {problem.n_points} points ..."):
-            result = solve_bal(problem, threads=threads)
+        with Progress(*Progress.get_default_columns()[:3], TextColumn("cost {task.fields[cost]:.6e}"),
+                      TimeElapsedColumn(), console=console, transient=True) as bar:
+            task = bar.add_task(f"{problem.n_cameras} cameras, {problem.n_points} points",
+                                total=BAL_OPTIONS.max_iterations, cost=float("nan"))
+            result = solve_bal(problem, threads=threads,
+                               progress=lambda it: bar.update(task, completed=it["iteration"],
+                                                          cost=float(np.ravel(it["cost"])[0])))
     except CloserangeError as error:
         _fail(error)
-    console.print(result.summary(), highlight=False, soft_wrap=True)
-    if json_out is not None:
-        write_json_atomic(json_out, result.statistics())
-        console.print(f"figures: {json_out}")
+    _report(result, json_out)
 
 
 def main():
