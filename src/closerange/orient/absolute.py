@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._checks import points
 from ..exceptions import DegenerateGeometryError, InputError
 from ..lsq import Estimate, adjust, checked_options, in_problem
 from ..rotation import angles_jacobian, orthogonality, to_angles
@@ -373,16 +374,7 @@ def _refine(model_points, object_points, w, scale, R, translation, options):
 
 def _validate(model, object, weights):
     """Arrays (model, object, per-coordinate weights), checked, never modified."""
-    arrays = []
-    for name, value in (("model", model), ("object", object)):
-        try:
-            a = np.asarray(value, dtype=float)
-        except (TypeError, ValueError):
-            raise InputError(f"{name} must be an array of numbers with shape (..., n, 3)") from None
-        if a.ndim < 2 or a.shape[-1] != 3:
-            raise InputError(f"{name} must have shape (..., n, 3), got {a.shape}")
-        arrays.append(a)
-    model_points, object_points = arrays
+    model_points, object_points = points(model, "model", 3), points(object, "object", 3)
     if model_points.shape[-2] != object_points.shape[-2]:
         raise InputError(
             f"model and object must hold the same number of points, got {model_points.shape[-2]} and "
@@ -411,12 +403,10 @@ def _validate(model, object, weights):
         batch = w.shape[:-2]
     model_points = np.broadcast_to(model_points, batch + (n, 3))
     object_points = np.broadcast_to(object_points, batch + (n, 3))
-    for name, a in (("model", model_points), ("object", object_points), ("weights", w)):
-        bad = ~np.isfinite(a).all(axis=-1)
-        if bad.any():
-            flat = np.flatnonzero(bad)[0]
-            where = in_problem(flat // n, batch)
-            raise InputError(f"{name} contains NaN or infinite values at point {flat % n}{where}")
+    bad = ~np.isfinite(w).all(axis=-1)
+    if bad.any():
+        flat = np.flatnonzero(bad)[0]
+        raise InputError(f"weights contains NaN or infinite values at point {flat % n}{in_problem(flat // n, batch)}")
     negative = (w < 0).any(axis=-1)
     if negative.any():
         flat = np.flatnonzero(negative)[0]

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import lsq
+from .._checks import points
 from ..lsq import in_problem
 from ..camera import Brown, Camera
 from ..exceptions import DegenerateGeometryError, InputError
@@ -495,8 +496,8 @@ def dlt(xy, XYZ, refine=True, sigma=None, options=None):
 # --------------------------------------------------------------------------
 def _prepare(xy, XYZ, sigma):
     """Validated flat arrays: image (m, n, 2), object (m, n, 3), weights (m, n, 2) or None, batch shape."""
-    image_points = _array(xy, "xy", 2)
-    object_points = _array(XYZ, "XYZ", 3)
+    image_points = points(xy, "xy", 2)
+    object_points = points(XYZ, "XYZ", 3)
     n = image_points.shape[-2]
     if object_points.shape[-2] != n:
         raise InputError(f"xy has {n} points but XYZ has {object_points.shape[-2]}")
@@ -528,16 +529,3 @@ def _prepare(xy, XYZ, sigma):
     if weights is not None:
         weights = np.broadcast_to(weights, batch + (n, 2)).reshape(flat + (2,))
     return image_points, object_points, weights, batch
-
-
-def _array(value, name, d):
-    a = np.asarray(value, dtype=float)
-    if a.ndim < 2 or a.shape[-1] != d:
-        raise InputError(f"{name} must have shape (..., n, {d}), got {a.shape}")
-    bad = ~np.isfinite(a).all(axis=-1)
-    if bad.any():
-        where = np.argwhere(bad)[0]
-        batch = tuple(int(i) for i in where[:-1])
-        problem = "" if not batch else f" in problem {batch[0] if len(batch) == 1 else batch}"
-        raise InputError(f"{name} contains NaN or infinite values at point {int(where[-1])}{problem}")
-    return a

@@ -61,6 +61,7 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
+from .._checks import points
 from ..camera import Camera
 from ..exceptions import DatumDefectError, DegenerateGeometryError, InputError
 from ..lsq import Estimate, adjust, checked_options, in_problem
@@ -662,24 +663,10 @@ def _validate(xy1, xy2, camera1, camera2, base, sigma, options):
     for name, camera in (("camera1", camera1), ("camera2", camera2)):
         if not isinstance(camera, Camera):
             raise InputError(f"{name} must be a closerange.Camera, got {type(camera).__name__}")
-    arrays = []
-    for name, value in (("xy1", xy1), ("xy2", xy2)):
-        try:
-            a = np.asarray(value, dtype=float)
-        except (TypeError, ValueError):
-            raise InputError(f"{name} must be an array of numbers with shape (..., n, 2)") from None
-        if a.ndim < 2 or a.shape[-1] != 2:
-            raise InputError(f"{name} must have shape (..., n, 2), got {a.shape}")
-        arrays.append(a)
-    xy1, xy2 = arrays
+    xy1, xy2 = points(xy1, "xy1", 2), points(xy2, "xy2", 2)
     if xy1.shape != xy2.shape:
         raise InputError(f"xy1 and xy2 must have the same shape, got {xy1.shape} and {xy2.shape}")
     batch, n = xy1.shape[:-2], xy1.shape[-2]
-    for name, a in (("xy1", xy1), ("xy2", xy2)):
-        bad = ~np.isfinite(a).all(axis=-1)
-        if bad.any():
-            flat = int(np.flatnonzero(bad)[0])
-            raise InputError(f"{name} contains NaN or infinite values at point {flat % n}{in_problem(flat // n, batch)}")
     if n < MIN_POINTS:
         raise InputError(f"relative orientation needs at least {MIN_POINTS} points in xy1 and xy2, got {n}")
     pairs = np.concatenate([xy1, xy2], axis=-1)

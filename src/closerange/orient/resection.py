@@ -60,6 +60,7 @@ import numpy as np
 from .. import lsq, rotation
 from ..camera import Camera, collinearity
 from ..exceptions import DatumDefectError, DegenerateGeometryError, InputError
+from .._checks import points
 from .dlt import homogeneous_dlt
 
 __all__ = [
@@ -553,22 +554,6 @@ def _absolute_orientation(Q, P):
 # --------------------------------------------------------------------------
 # validation and selection
 # --------------------------------------------------------------------------
-def _points(a, name, k):
-    try:
-        a = np.asarray(a, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be an array of numbers with shape (..., n, {k})") from None
-    if a.ndim < 2 or a.shape[-1] != k:
-        raise InputError(f"{name} must have shape (..., n, {k}), got {a.shape}")
-    bad = ~np.isfinite(a).all(axis=-1)
-    if bad.any():
-        at = np.argwhere(bad)[0]
-        batch = a.shape[:-2]
-        where = lsq.in_problem(int(np.ravel_multi_index(at[:-1], batch)) if batch else 0, batch)
-        raise InputError(f"{name} contains NaN or infinite values at point {at[-1]}{where}")
-    return a
-
-
 def _sigma(sigma, n):
     """sigma as (..., n, 2)-broadcastable array of positive numbers."""
     try:
@@ -596,8 +581,8 @@ def _prepare(xy, XYZ, camera, sigma):
     """Validated, broadcast and flattened (image (m, n, 2), object (m, n, 3), weights (m, n, 2) or None, batch)."""
     if not isinstance(camera, Camera):
         raise InputError(f"camera must be a closerange.Camera, got {type(camera).__name__}")
-    xy = _points(xy, "xy", 2)
-    XYZ = _points(XYZ, "XYZ", 3)
+    xy = points(xy, "xy", 2)
+    XYZ = points(XYZ, "XYZ", 3)
     n = xy.shape[-2]
     if XYZ.shape[-2] != n:
         raise InputError(f"xy and XYZ must hold the same number of points, got {n} and {XYZ.shape[-2]}")

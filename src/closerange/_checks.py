@@ -1,0 +1,25 @@
+"""Argument checks shared by the steps: one sentence naming the argument and the point."""
+from __future__ import annotations
+
+import numpy as np
+
+from .exceptions import InputError
+from .lsq import in_problem
+
+
+def points(value, name, width):
+    """``value`` as a float array of shape (..., n, width), finite; else an :class:`InputError`
+    naming ``name`` and the first point (and problem) at fault."""
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be an array of numbers with shape (..., n, {width})") from None
+    if a.ndim < 2 or a.shape[-1] != width:
+        raise InputError(f"{name} must have shape (..., n, {width}), got {a.shape}")
+    bad = ~np.isfinite(a).all(axis=-1)
+    if bad.any():
+        flat = int(np.flatnonzero(bad)[0])
+        n = a.shape[-2]
+        where = in_problem(flat // n, a.shape[:-2])
+        raise InputError(f"{name} contains NaN or infinite values at point {flat % n}{where}")
+    return a
