@@ -10,15 +10,18 @@ from ``benchmarks/_synthetic_bal.py``, and the real BAL files in
 * closerange (``closerange.bundle.bal.solve_bal``: Levenberg-Marquardt, Schur
   complement on the points, Ceres' stopping rules), and
 * Ceres through pycolmap + pyceres (``benchmarks/_ceres.py``), DENSE_SCHUR and
-  SPARSE_SCHUR,
+  SPARSE_SCHUR, and
+* Ceres in its own BAL layout (one 9-parameter block per camera, autodiff
+  Snavely cost), a small compiled program, rows "bal DENSE" / "bal SPARSE"
+  (build it first: ``benchmarks/ceres_bal/README.md``),
 
 with the same thread count and tolerances (function 1e-6, gradient 1e-10,
 parameter 1e-8, at most 100 iterations), each in a forked child process so
 that the peak resident memory of one solve can be read, and prints final
 cost (Ceres' convention, half the sum of squared residuals), iterations, wall
-time and peak memory, with the ratios closerange / Ceres. Note (see
-``_ceres.py``): this Ceres is built from pycolmap's camera blocks (pose and
-intrinsics apart) and runs up to ~2.5x slower than Ceres' own BAL example.
+time and peak memory, with the ratios closerange / the fastest Ceres. The
+pycolmap route splits each camera into pose and intrinsics blocks and runs
+1.3-1.75x slower than the native layout.
 """
 import argparse
 import multiprocessing as mp
@@ -50,12 +53,18 @@ def _solve(kind, problem, threads, pipe):
             r = solve_bal(problem, threads=threads)
             out = {"final_cost": r.final_cost, "initial_cost": r.initial_cost, "iterations": r.iterations,
                    "time_s": r.time_s}
+        elif kind.startswith("bal "):  # Ceres' own BAL layout, a compiled program (benchmarks/ceres_bal)
+            from _ceres_native import solve_with_native_ceres
+
+            r = solve_with_native_ceres(problem, linear_solver=kind.split()[1] + "_SCHUR", threads=threads)
+            out = {k: r[k] for k in ("final_cost", "initial_cost", "iterations", "time_s")}
         else:
             from _ceres import solve_with_ceres
 
             r = solve_with_ceres(problem, linear_solver=kind, threads=threads)
             out = {k: r[k] for k in ("final_cost", "initial_cost", "iterations", "time_s")}
-        out["peak_mb"] = _rss_mb() - base
+        children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+        out["peak_mb"] = children if kind.startswith("bal ") else _rss_mb() - base
     except Exception as error:  # report, do not stop the benchmark
         out = {"error": f"{type(error).__name__}: {error}"}
     pipe.send(out)
@@ -103,7 +112,8 @@ def main():
         print(f"\n== {name}: {problem.n_cameras} cameras, {problem.n_points} points, "
               f"{problem.observations} observations" + (f" (generated in {made:.1f} s)" if made else ""))
         print(header)
-        rows = {kind: run(kind, problem, args.threads) for kind in ("closerange", "DENSE_SCHUR", "SPARSE_SCHUR")}
+        kinds = ("closerange", "DENSE_SCHUR", "SPARSE_SCHUR", "bal DENSE", "bal SPARSE")
+        rows = {kind: run(kind, problem, args.threads) for kind in kinds}
         ceres = [r for k, r in rows.items() if k != "closerange" and "error" not in r]
         best = min(ceres, key=lambda r: r["time_s"]) if ceres else None
         for kind, r in rows.items():
