@@ -7,6 +7,7 @@ from typing import Optional
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from .exceptions import CloserangeError
 
@@ -17,7 +18,7 @@ console = Console()
 
 
 def _fail(error):
-    console.print(f"[bold red]error:[/] {error}", highlight=False)
+    console.print(f"[bold red]error:[/] {escape(str(error))}", highlight=False)
     raise typer.Exit(1)
 
 
@@ -96,6 +97,64 @@ def bal(
     except CloserangeError as error:
         _fail(error)
     _report(result, json_out)
+
+
+@app.command("adjust")
+def adjust(
+    project: Path = typer.Argument(..., help="A project folder (with project.toml) or its project.toml."),
+    out: Path = typer.Option(Path("results"), "--out", help="Folder for the result files and report.html."),
+):
+    """Orient every image without approximate values, adjust the bundle, flag outliers, write the results."""
+    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    from .io.project import load_project
+    from .io.results import write_results
+    from .pipeline import adjust_project
+
+    try:
+        loaded = load_project(project)
+        with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(), console=console,
+                      transient=True) as bar:
+            task = bar.add_task("loading", total=None)
+            result = adjust_project(loaded, progress=lambda step: bar.update(task, description=step))
+            bar.update(task, description="writing results")
+            paths = write_results(result.statistics(), out)
+    except CloserangeError as error:
+        _fail(error)
+    console.print(result.summary(), highlight=False, soft_wrap=True)
+    console.print(f"results: {', '.join(str(p) for p in paths)}")
+    failed = result.statistics()["failed_images"]
+    if failed:
+        console.print(f"[bold yellow]{len(failed)} image(s) not oriented:[/] "
+                      + escape("; ".join(f"{f['image']}: {f['reason']}" for f in failed)), highlight=False)
+
+
+SIMULATIONS = ("house", "freenet", "ring")
+
+
+@app.command("simulate")
+def simulate(
+    name: str = typer.Argument(..., help=f"Which simulation: {', '.join(SIMULATIONS)}."),
+    directory: Path = typer.Argument(..., help="Folder to write the project into."),
+    noise: Optional[float] = typer.Option(None, "--noise", help="Image noise sigma in mm (default: the simulation's)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the noise."),
+    images: int = typer.Option(50, "--images", help="ring: number of images."),
+):
+    """Write a simulated project (the house, Okamoto's network, a ring of images) for closerange adjust."""
+    from .io.project import write_project
+    from .simulate import freenet, house, network
+
+    makers = {"house": lambda: house.house().project(noise_mm=house.PAPER["noise_mm"] if noise is None else noise,
+                                                     seed=seed),
+              "freenet": lambda: freenet.freenet().project(noise_um=None if noise is None else 1e3 * noise, seed=seed),
+              "ring": lambda: network.ring_network(images=images, seed=seed).project(noise_mm=noise, seed=seed)}
+    if name not in makers:
+        _fail(f"unknown simulation {name!r}: choose one of {', '.join(SIMULATIONS)}")
+    try:
+        path = write_project(makers[name](), directory)
+    except CloserangeError as error:
+        _fail(error)
+    console.print(f"project: {path}")
 
 
 def main():

@@ -31,9 +31,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .camera import Camera
-from .exceptions import InputError
+from .exceptions import CloserangeError, InputError
 from .orient.absolute import absolute_orientation
-from .orient.intersection import intersect
+from .orient.intersection import intersect, linear_intersection
 from .orient.relative import relative_orientation
 from .orient.resection import resection
 from .orient.strip import bridge, form_strip
@@ -365,3 +365,602 @@ def _chain(image_points, cams, control_ids, control_xyz, sigma, convention, opti
         xyz=xyz, relative=relative, bridgings=bridgings, strip=strip, similarity=similarity,
         resections=resections, convention=convention,
     )
+
+
+# --------------------------------------------------------------------------
+# a network of images: orientation without approximate values
+# --------------------------------------------------------------------------
+#: least number of control points for a resection (Lu Jue section 2 needs 4, see orient.resection)
+MIN_CONTROL_RESECTION = 4
+#: least number of intersected points for a later resection (redundancy for a check of the fit)
+MIN_TIE_RESECTION = 6
+#: least number of points common to a pair for relative orientation (orient.relative)
+MIN_RELATIVE = 8
+#: an image whose resection has sigma0 above this (a posteriori / a priori) does not follow a central
+#: projection of its points: its measurements are refused as corrupted
+CORRUPT_SIGMA0 = 100.0
+#: rays of one point that meet at less than this angle (rad) give no approximation
+MIN_RAY_ANGLE = np.radians(1.0)
+
+
+@dataclass
+class NetworkOrientation:
+    """Approximations of a whole network found without approximate values (:func:`orient_network`).
+
+    ``R`` (m, 3, 3) image -> object rotations and ``centers`` (m, 3), NaN for
+    images not oriented (``oriented`` (m,) bool); ``points`` (n, 3), NaN
+    where a point could not be intersected; ``methods`` per oriented image
+    ``{"image", "method", "detail"}`` in the order they were oriented;
+    ``failed`` ``{"image", "reason"}``; ``frame`` ``"object"`` (tied to the
+    control points) or ``"model"`` (no control: the first pair's model frame,
+    base 1).
+    """
+
+    image_ids: tuple
+    point_ids: tuple
+    R: np.ndarray
+    centers: np.ndarray
+    points: np.ndarray
+    oriented: np.ndarray
+    methods: list
+    failed: list
+    frame: str
+
+    def summary(self):
+        lines = [f"orientation without approximate values: {int(self.oriented.sum())} of {len(self.image_ids)} "
+                 f"images, {int(np.isfinite(self.points[:, 0]).sum())} of {len(self.point_ids)} points "
+                 f"({self.frame} frame)"]
+        lines += [f"  {m['image']}: {m['method']}, {m['detail']}" for m in self.methods]
+        lines += [f"  {f['image']}: NOT oriented: {f['reason']}" for f in self.failed]
+        return "\n".join(lines)
+
+
+class _Network:
+    """The growing state of :func:`orient_network` (one frame at a time)."""
+
+    def __init__(self, image_points, cameras, sigma, control_index, control_xyz, uncalibrated, options):
+        self.ids, self.pids = image_points.image_ids, image_points.point_ids
+        self.xy, self.observed = image_points.xy, image_points.observed
+        m, n = self.observed.shape
+        self.cams, self.sigma, self.options = cameras, sigma, options
+        self.control_index, self.control_xyz = np.asarray(control_index, dtype=np.int64), control_xyz
+        self.uncalibrated = uncalibrated
+        self.R, self.C = np.full((m, 3, 3), np.nan), np.full((m, 3), np.nan)
+        self.X = np.full((n, 3), np.nan)
+        self.oriented = np.zeros(m, bool)
+        self.failed, self.methods, self.frame = {}, [], "object"
+
+    @property
+    def known(self):
+        return np.isfinite(self.X[:, 0])
+
+    def candidates(self):
+        return [j for j in range(len(self.ids)) if not self.oriented[j] and j not in self.failed]
+
+    def fail(self, j, reason):
+        self.failed[j] = reason
+
+    def resect(self, j, use, what):
+        """Resection (or a DLT for an uncalibrated camera) of image j on the points ``use``."""
+        xy, XYZ, sigma = self.xy[j, use], self.X[use], self.sigma[j, use]
+        reason = _collinear(xy, "image") or _collinear(XYZ, "object")
+        if reason:
+            return self.fail(j, f"its {len(xy)} {what} are {reason}")
+        try:
+            if self.uncalibrated[j] and len(xy) >= 6 and _collinear(XYZ, "object", planar=True) is None:
+                from .orient.dlt import dlt
+                d = dlt(xy, XYZ, sigma=sigma, options=self.options)
+                parts = d.decompose()
+                R, C, sigma0, converged = parts.R, parts.center, d.sigma0, d.converged
+                method, detail = "dlt", f"on {len(xy)} {what} (f = {parts.f:.4g} mm from the DLT)"
+            else:
+                o = resection(xy, XYZ, self.cams[j], sigma=sigma, options=self.options)
+                R, C, sigma0, converged = o.R, o.center, o.sigma0, o.converged
+                method, detail = "resection", f"on {len(xy)} {what}"
+        except CloserangeError as error:
+            return self.fail(j, f"resection on its {len(xy)} {what} failed: {error}")
+        if not converged:
+            return self.fail(j, f"resection on its {len(xy)} {what} did not converge")
+        if sigma0 > CORRUPT_SIGMA0:
+            return self.fail(j, f"its measurements do not fit a central projection of its {len(xy)} {what} "
+                                f"(resection sigma0 {float(sigma0):.3g} times the a priori sigma; more than "
+                                f"{CORRUPT_SIGMA0:g} is refused)")
+        self.R[j], self.C[j], self.oriented[j] = R, C, True
+        self.methods.append({"image": str(self.ids[j]), "method": method, "detail": detail})
+        return True
+
+    def intersect(self):
+        """Object points of every point seen in >= 2 oriented images at a usable angle (linear intersection)."""
+        rays = self.observed & self.oriented[:, None]
+        todo = np.flatnonzero((rays.sum(axis=0) >= 2) & ~np.isin(np.arange(len(self.pids)), self.fixed))
+        if not len(todo):
+            return
+        imgs = np.flatnonzero(self.oriented)
+        cams = [self.cams[j] for j in imgs]
+        v = np.stack([c.image_vectors(self.xy[j, todo]) for j, c in zip(imgs, cams)], axis=1)  # (p, o, 3)
+        d = np.einsum("oij,poj->poi", self.R[imgs], v)
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        seen = rays[imgs][:, todo].T  # (p, o)
+        M = np.eye(3) * seen.sum(axis=1)[:, None, None] - np.einsum("po,poi,poj->pij", seen, np.nan_to_num(d),
+                                                                     np.nan_to_num(d))
+        ev = np.linalg.eigvalsh(M)
+        good = ev[:, 0] >= (1 - np.cos(MIN_RAY_ANGLE)) / 2 * ev[:, -1]
+        if not good.any():
+            return
+        todo, seen = todo[good], seen[good]
+        xyz = linear_intersection(np.swapaxes(self.xy[imgs][:, todo], 0, 1), self.R[imgs], self.C[imgs], cams,
+                                  observed=seen)
+        u = np.einsum("oji,poj->poi", self.R[imgs], xyz[:, None, :] - self.C[imgs])
+        in_front = ((u[..., 2] < 0) | ~seen).all(axis=1)
+        self.X[todo[in_front]] = xyz[in_front]
+
+    @property
+    def fixed(self):
+        """Points whose coordinates are the given ones (control, in the object frame)."""
+        return self.control_index if self.frame == "object" else np.zeros(0, np.int64)
+
+    def grow(self):
+        """Resect every image that sees enough intersected points, intersect, until nothing changes."""
+        while True:
+            progress = False
+            for j in sorted(self.candidates(), key=lambda j: -int((self.observed[j] & self.known).sum())):
+                use = self.observed[j] & self.known
+                if use.sum() >= MIN_TIE_RESECTION:
+                    progress |= bool(self.resect(j, use, "intersected points"))
+                    self.intersect()
+            if not progress:
+                return
+
+    def relative(self):
+        """Start a model frame from the pair with the most common points whose relative orientation fits."""
+        free = self.candidates()
+        pairs = [(int((self.observed[a] & self.observed[b]).sum()), a, b) for i, a in enumerate(free)
+                 for b in free[i + 1:]]
+        for shared, a, b in sorted(pairs, reverse=True)[:6]:
+            if shared < MIN_RELATIVE:
+                break
+            common = self.observed[a] & self.observed[b]
+            s = float(np.sqrt(np.mean(np.concatenate([self.sigma[a, common], self.sigma[b, common]]) ** 2)))
+            try:
+                ro = relative_orientation(self.xy[a, common], self.xy[b, common], self.cams[a], self.cams[b],
+                                          sigma=s, options=self.options)
+            except CloserangeError:
+                continue
+            if not ro.converged or ro.sigma0 > CORRUPT_SIGMA0:
+                continue
+            self.frame = "model"
+            self.X[:] = np.nan
+            self.R[a], self.C[a] = np.eye(3), 0.0
+            self.R[b], self.C[b] = ro.R, ro.baseline
+            self.oriented[[a, b]] = True
+            detail = f"with {self.ids[b]} on {shared} common points (model frame of the pair, base 1)"
+            self.methods.append({"image": str(self.ids[a]), "method": "relative orientation", "detail": detail})
+            self.methods.append({"image": str(self.ids[b]), "method": "relative orientation",
+                                 "detail": f"with {self.ids[a]} (the right image of the pair)"})
+            self.intersect()
+            return True
+        return False
+
+    def strip_chain(self):
+        """Lu Jue's chain (sections 3.1-3.5) over the images in project order, where they form a strip."""
+        imgs = self.candidates()
+        obs = self.observed[imgs]
+        if len(imgs) < 2 or len(self.control_index) < 3:
+            return False
+        if any((obs[j] & obs[j + 1]).sum() < MIN_RELATIVE for j in range(len(imgs) - 1)) or any(
+                not (obs[j] & obs[j + 1] & obs[j + 2]).any() for j in range(len(imgs) - 2)):
+            return False
+        pts = np.flatnonzero(obs.sum(axis=0) >= 2)
+        ctrl = [k for k in self.control_index if k in pts]
+        if len(ctrl) < 3:
+            return False
+        ip = ImagePoints(tuple(self.ids[j] for j in imgs), tuple(self.pids[k] for k in pts),
+                         self.xy[imgs][:, pts])
+        s = float(np.sqrt(np.mean(self.sigma[imgs][:, pts][obs[:, pts]] ** 2)))
+        try:
+            chain = analytical_chain(ip, [self.cams[j] for j in imgs],
+                                     {self.pids[k]: self.control_xyz[list(self.control_index).index(k)]
+                                      for k in ctrl}, sigma=s, options=self.options)
+        except CloserangeError:
+            return False
+        if max(float(r.sigma0) for r in chain.resections) > CORRUPT_SIGMA0:
+            return False
+        self.R[imgs], self.C[imgs], self.oriented[imgs] = chain.R, chain.centers, True
+        self.X[pts] = chain.xyz
+        names = [str(self.ids[j]) for j in imgs]
+        for i, name in enumerate(names):
+            self.methods.append({"image": name, "method": "strip chain", "detail": (
+                f"relative orientations, bridging and strip formation over {', '.join(names)}, absolute "
+                f"orientation on {len(ctrl)} control points, resection (Lu Jue 3.1-3.5)")})
+        return True
+
+    def absolute(self):
+        """Carry a model frame onto the control points (Lu Jue 3.5, eq. 18)."""
+        ctrl = self.control_index[self.known[self.control_index]]
+        if len(ctrl) < 3:
+            return len(ctrl)
+        pick = [list(self.control_index).index(k) for k in ctrl]
+        sim = absolute_orientation(self.X[ctrl], self.control_xyz[pick], options=self.options)
+        self.X = sim.transform(self.X)
+        self.C = sim.transform(self.C)
+        self.R = sim.R @ self.R
+        self.frame = "object"
+        self.X[self.control_index] = self.control_xyz
+        return len(ctrl)
+
+
+def _collinear(points, what, planar=False):
+    """A reason if ``points`` (p, 2 or 3) are (nearly) collinear (or, with ``planar``, coplanar), else None."""
+    points = np.asarray(points, dtype=float)
+    s = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    if len(points) < 3 or s[1] <= 1e-6 * s[0]:
+        return f"collinear in the {what}"
+    if planar and (len(s) < 3 or s[2] <= 1e-3 * s[0]):
+        return f"coplanar in the {what}"
+    return None
+
+
+def orient_network(image_points, cameras, control, sigma=None, uncalibrated=None, options=None):
+    """Orient every image of a network and intersect its points, with no approximate values.
+
+    The order (each step starts in closed form, so any rotation works):
+
+    1. resection (Lu Jue section 2) of every image that sees at least
+       :data:`MIN_CONTROL_RESECTION` control points; for an image whose
+       camera is uncalibrated (``uncalibrated``) and that sees 6 or more
+       non-coplanar points, the DLT instead (Okamoto eq. 1, decomposed);
+    2. where no image can be resected: Lu Jue's strip chain
+       (:func:`analytical_chain`) if the images, in their order, form a
+       strip, else the relative orientation of the pair with the most common
+       points (a model frame);
+    3. alternately: intersection of every point seen in two oriented images
+       (rays at least :data:`MIN_RAY_ANGLE` apart) and resection of every
+       image that sees :data:`MIN_TIE_RESECTION` intersected points;
+    4. in a model frame, absolute orientation on the control points (eq. 18).
+
+    An image that cannot be oriented is named with the reason (too few
+    points, collinear points, no convergence, or measurements that do not fit
+    a central projection: resection ``sigma0`` above :data:`CORRUPT_SIGMA0`);
+    the others are still oriented.
+
+    Parameters
+    ----------
+    image_points : ImagePoints
+        ``xy`` (m, n, 2) mm, NaN where not measured.
+    cameras : sequence of Camera
+        One per image.
+    control : (index (c,), XYZ (c, 3))
+        Point indices of the control points and their coordinates.
+    sigma : array_like, shape (m, n, 2), optional
+        Standard deviations of the image coordinates, mm (default 1).
+    uncalibrated : array_like of bool, shape (m,), optional
+        Images whose camera's principal distance is to be estimated.
+    options : closerange.lsq.Options, optional
+
+    Returns
+    -------
+    NetworkOrientation
+
+    Raises
+    ------
+    InputError
+        A model frame with fewer than 3 intersected control points when
+        control points are given.
+    """
+    m, n = image_points.observed.shape
+    sigma = np.ones((m, n, 2)) if sigma is None else np.broadcast_to(np.asarray(sigma, dtype=float), (m, n, 2))
+    uncalibrated = np.zeros(m, bool) if uncalibrated is None else np.asarray(uncalibrated, bool)
+    index, xyz = (np.asarray(c) for c in control)
+    net = _Network(image_points, list(cameras), sigma, index, np.asarray(xyz, float).reshape(-1, 3),
+                   uncalibrated, options)
+    net.X[net.control_index] = net.control_xyz
+    is_control = np.isin(np.arange(n), net.control_index)
+    for j in sorted(net.candidates(), key=lambda j: -int((net.observed[j] & is_control).sum())):
+        use = net.observed[j] & is_control
+        if use.sum() >= MIN_CONTROL_RESECTION:
+            net.resect(j, use, "control points")
+    if net.oriented.any():
+        net.intersect()
+    elif not net.strip_chain():
+        net.X[:] = np.nan
+        net.relative()
+    net.grow()
+    while net.frame == "model" and len(net.control_index):
+        found = net.absolute()
+        if net.frame == "model":
+            raise InputError(f"the oriented images see {found} of the control points in two images or more; "
+                             "absolute orientation needs 3")
+        net.intersect()
+        net.grow()
+    for j in net.candidates():
+        seen = int((net.observed[j] & net.known).sum())
+        net.fail(j, f"it sees {seen} points with known coordinates (control or intersected from the oriented "
+                    f"images); resection needs {MIN_CONTROL_RESECTION} control or {MIN_TIE_RESECTION} intersected "
+                    "points" if net.oriented.any() else "no image pair could be relatively oriented")
+    failed = [{"image": str(net.ids[j]), "reason": reason} for j, reason in sorted(net.failed.items())]
+    return NetworkOrientation(net.ids, net.pids, net.R, net.C, net.X, net.oriented, net.methods, failed, net.frame)
+
+
+# --------------------------------------------------------------------------
+# a project: orientation, bundle adjustment, data snooping, figures
+# --------------------------------------------------------------------------
+@dataclass
+class ProjectResult:
+    """Result of :func:`adjust_project`.
+
+    ``orientation`` (:class:`NetworkOrientation`, the approximations),
+    ``bundle`` (:class:`closerange.bundle.metric.MetricResult` of the final
+    adjustment, after data snooping), ``snooping``
+    (:class:`closerange.bundle.stats.Snooping`), ``images`` and ``points``:
+    the project's image names and point ids that took part (the bundle's
+    order). :meth:`statistics` is the ``result.json`` figure set that the
+    CSV files and the HTML report render.
+    """
+
+    project: object
+    orientation: NetworkOrientation
+    bundle: object
+    snooping: object
+    images: tuple
+    points: tuple
+    figures: dict
+
+    def statistics(self):
+        return self.figures
+
+    def summary(self):
+        f = self.figures
+        run = f["run"]
+        lines = [f"closerange adjust: project {f['project']}", "", self.orientation.summary(), "",
+                 self.bundle.summary(), "", self.snooping.summary()]
+        if f["check_rmse"] is not None:
+            lines.append("check points (adjusted - given), RMS X Y Z: " + " ".join(
+                f"{v:.4g}" for v in f["check_rmse"]) + f" {f['object_units']}")
+        lines += [f"warning: {w}" for w in f["warnings"]]
+        lines.append(f"sigma0 {run['sigma0']:.4g}, redundancy {run['redundancy']}, "
+                     f"{'converged' if run['converged'] else 'NOT converged'}")
+        return "\n".join(lines)
+
+
+def adjust_project(project, options=None, progress=None):
+    """Orient a project's images without approximate values and adjust it (``closerange adjust``).
+
+    :func:`orient_network` gives the approximations; the metric bundle
+    (:func:`closerange.bundle.metric.metric_bundle`) adjusts every oriented
+    image and every point seen in two of them with the project's datum and
+    self-calibration; Baarda's data snooping
+    (:func:`closerange.bundle.stats.data_snooping`, critical value from the
+    project's ``alpha``) removes gross errors one at a time.
+
+    Decisions (documented for the user):
+
+    * check points are measured like tie points; their given coordinates
+      never enter the adjustment and are compared with the adjusted ones
+      (Lu Jue section 4);
+    * control points without standard deviations are fixed, with them
+      weighted (one project mixes none);
+    * datum ``"minimal"`` fixes X, Y, Z of the first two control points and Z
+      of the third (object_points.csv order); further control points are
+      then compared like check points;
+    * datum ``"inner-7"`` ignores control coordinates in the adjustment
+      (the approximations are in their frame when there are 3 or more).
+
+    Parameters
+    ----------
+    project : closerange.io.project.Project
+    options : closerange.bundle.solver.Options, optional
+        The bundle's (default: Levenberg-Marquardt, the project's ``max_iterations`` and ``loss``).
+    progress : callable, optional
+        ``progress(step)`` is called with the name of each step as it starts.
+
+    Returns
+    -------
+    ProjectResult
+
+    Raises
+    ------
+    InputError
+        A project that cannot be adjusted (no image oriented, too few control
+        points in the oriented images, a datum that the points do not fix).
+    """
+    from .bundle.metric import MetricNetwork, metric_bundle
+    from .bundle.solver import Control, Observations, Options
+    from .bundle.stats import data_snooping
+
+    say = progress or (lambda step: None)
+    settings = dict(project.adjustment)
+    alpha = float(settings.pop("alpha", 0.001))
+    if options is None:
+        options = Options(method="levenberg-marquardt", step_tolerance=1e-8, **settings)
+    table, objects = project.image_points, project.object_points
+    image_names = tuple(image.name for image in project.images)
+    point_ids = tuple(dict.fromkeys([str(p) for p in objects.point] + [str(p) for p in table.point]))
+    m, n = len(image_names), len(point_ids)
+    j = np.array([image_names.index(str(i)) for i in table.image], dtype=np.int64)
+    k = np.array([point_ids.index(str(p)) for p in table.point], dtype=np.int64)
+    xy, sigma = np.full((m, n, 2), np.nan), np.ones((m, n, 2))
+    xy[j, k], sigma[j, k] = table.xy, table.sigma
+    specs = {c.name: c for c in project.cameras}
+    cams = [specs[image.camera].camera for image in project.images]
+    uncalibrated = np.array(["f" in specs[image.camera].calibrate for image in project.images])
+    role = dict(zip((str(p) for p in objects.point), (str(r) for r in objects.role)))
+    given = dict(zip((str(p) for p in objects.point), objects.XYZ))
+    given_sigma = dict(zip((str(p) for p in objects.point), objects.sigma))
+    control = [p for p in point_ids if role.get(p) == "control"]
+    kind = project.datum.kind
+    if kind == "inner-15":
+        raise InputError("datum 'inner-15' (projective inner constraints) belongs to DLT networks: "
+                         "closerange adjust orients metric cameras; use datum 'inner-7', 'minimal' or 'control'")
+    say("orientation")
+    orientation = orient_network(ImagePoints(image_names, point_ids, xy), cams,
+                                 ([point_ids.index(p) for p in control], np.array([given[p] for p in control])),
+                                 sigma=sigma, uncalibrated=uncalibrated)
+    if not orientation.oriented.any():
+        reasons = "; ".join(f"{f['image']}: {f['reason']}" for f in orientation.failed)
+        raise InputError(f"project {project.name}: no image could be oriented ({reasons})")
+    # what takes part: oriented images, points seen in two of them
+    images = np.flatnonzero(orientation.oriented)
+    seen = np.isfinite(xy[images, :, 0])
+    usable = (seen.sum(axis=0) >= 2) & np.isfinite(orientation.points[:, 0])
+    warnings = list(getattr(project, "warnings", ()))
+    for p in np.flatnonzero(~usable & (seen.sum(axis=0) > 0)):
+        warnings.append(f"point {point_ids[p]} is measured in {int(seen[:, p].sum())} oriented image(s) or could "
+                        "not be intersected: left out of the adjustment")
+    pts = np.flatnonzero(usable)
+    rows = np.argwhere(seen[:, pts])  # (k, 2): image (of images), point (of pts)
+    obs_xy = xy[images[rows[:, 0]], pts[rows[:, 1]]]
+    obs_sigma = sigma[images[rows[:, 0]], pts[rows[:, 1]]]
+    used_ids = tuple(point_ids[p] for p in pts)
+    camera_names = [c.name for c in project.cameras]
+    image_camera = tuple(camera_names.index(project.images[i].camera) for i in images)
+    used_cameras = sorted(set(image_camera))
+    image_camera = tuple(used_cameras.index(c) for c in image_camera)
+    cameras = tuple(project.cameras[c].camera for c in used_cameras)
+    free = tuple(tuple(project.cameras[c].calibrate) for c in used_cameras)
+    compared = [p for p in used_ids if role.get(p) == "check"]
+    ctrl = [p for p in used_ids if role.get(p) == "control"]
+    network_control, datum_points = None, None
+    if kind == "control":
+        has_sigma = [bool(np.isfinite(given_sigma[p]).all()) for p in ctrl]
+        if any(has_sigma) and not all(has_sigma):
+            raise InputError(f"project {project.name}: control points {', '.join(p for p, s in zip(ctrl, has_sigma) if not s)} "
+                             "have no standard deviations while others do: give all or none (none: fixed)")
+        network_control = Control(np.array([used_ids.index(p) for p in ctrl], dtype=np.int64),
+                                  np.array([given[p] for p in ctrl]).reshape(-1, 3),
+                                  mode="weighted" if ctrl and all(has_sigma) else "fixed",
+                                  sigma=np.array([given_sigma[p] for p in ctrl]) if ctrl and all(has_sigma) else None)
+    elif kind == "minimal":
+        if len(ctrl) < 3:
+            raise InputError(f"project {project.name}: datum 'minimal' needs 3 control points in the oriented "
+                             f"images, got {len(ctrl)}")
+        compared += ctrl[3:]
+        network_control = Control(np.array([used_ids.index(p) for p in ctrl[:3]], dtype=np.int64),
+                                  np.array([given[p] for p in ctrl[:3]]), mode="fixed",
+                                  axes=np.array([[1, 1, 1], [1, 1, 1], [0, 0, 1]], bool))
+    else:
+        compared += ctrl
+        if project.datum.points is not None:
+            missing = [p for p in project.datum.points if p not in used_ids]
+            if missing:
+                raise InputError(f"project {project.name}: datum points {', '.join(missing)} are not in the "
+                                 "adjustment (not measured in two oriented images)")
+            datum_points = tuple(used_ids.index(p) for p in project.datum.points)
+    start_R, start_C, start_X = orientation.R[images], orientation.centers[images], orientation.points[pts]
+
+    def bundle(kept):
+        obs = Observations(rows[kept, 0], rows[kept, 1], obs_xy[kept], obs_sigma[kept])
+        network = MetricNetwork(obs, image_camera, cameras, free=free, control=network_control, datum=kind,
+                                datum_points=datum_points)
+        return metric_bundle(network, start_R, start_C, start_X, options)
+
+    say("bundle adjustment")
+    first = bundle(np.arange(len(rows)))
+    say("data snooping")
+    finals = {}
+
+    def adjust(kept):
+        finals["result"] = first if len(kept) == len(rows) else bundle(kept)
+        return finals["result"].adjustment, kept
+
+    snooping = data_snooping(adjust, len(rows), critical=_critical_w(alpha, 2 * len(rows)))
+    result = finals["result"]
+    figures = _figures(project, orientation, result, snooping, images, image_camera, used_ids, rows, obs_xy, given,
+                       role, compared, warnings, alpha)
+    return ProjectResult(project, orientation, result, snooping, tuple(image_names[i] for i in images), used_ids,
+                         figures)
+
+
+def _critical_w(alpha, tests):
+    """Critical |w| for a family-wise significance ``alpha`` over ``tests`` two-sided w-tests (Sidak)."""
+    from scipy.stats import norm
+    return float(norm.isf(-np.expm1(np.log1p(-alpha) / tests) / 2))
+
+
+def _angle_std(R, eo_cov, convention):
+    """(m, 3) standard deviations of the angles from the covariance of (Xs, Ys, Zs, theta) (rad)."""
+    from .rotation import angles_jacobian
+    skew = np.zeros((3, 3, 3))
+    skew[0, 2, 1], skew[0, 1, 2], skew[1, 0, 2], skew[1, 2, 0], skew[2, 1, 0], skew[2, 0, 1] = 1, -1, 1, -1, 1, -1
+    dR = np.einsum("aij,mjk->maik", skew, R).reshape(len(R), 3, 9)  # d R / d theta_a, R <- exp([theta]x) R
+    J = angles_jacobian(R, convention) @ np.swapaxes(dR, -1, -2)  # (m, 3, 3)
+    return np.sqrt(np.diagonal(J @ eo_cov[:, 3:, 3:] @ np.swapaxes(J, -1, -2), axis1=-2, axis2=-1))
+
+
+def _misclosures(result, image_camera, rows, xy):
+    """Computed - corrected measured image coordinates (k, 2) mm of observations left out of ``result``."""
+    from .bundle.metric import brown_correction
+    R, C = result.R[rows[:, 0]], result.centers[rows[:, 0]]
+    u = np.einsum("kji,kj->ki", R, result.points[rows[:, 1]] - C)
+    cam = result.cameras[np.asarray(image_camera, dtype=np.int64)[rows[:, 0]]]
+    return -cam[:, :1] * u[:, :2] / u[:, 2:] - brown_correction(xy - cam[:, 1:3], cam)[0]
+
+
+def _figures(project, orientation, result, snooping, images, image_camera, used_ids, rows, obs_xy, given, role,
+             compared, warnings, alpha):
+    """The result.json figure set (see closerange.io.results and closerange.report.html)."""
+    from importlib.metadata import version
+
+    from .bundle.metric import CAMERA_PARAMETERS
+    conv, degrees = project.angle_convention, project.degrees
+    unit = (lambda a: np.degrees(a)) if degrees else (lambda a: a)
+    adj = result.adjustment
+    stats = snooping.statistics
+    kept = np.asarray(snooping.kept)
+    names = [project.images[i].name for i in images]
+    eo_std = np.sqrt(np.clip(np.diagonal(result.eo_cov, axis1=-2, axis2=-1), 0, None))
+    angles = to_angles(result.R, conv)
+    angle_std = _angle_std(result.R, result.eo_cov, conv)
+    v, w = result.residuals, stats.w
+    img_of, pt_of = rows[kept, 0], rows[kept, 1]
+    rays = np.bincount(pt_of, minlength=len(used_ids))
+    point_std = np.sqrt(np.clip(np.diagonal(result.point_cov, axis1=-2, axis2=-1), 0, None))
+    camera_std = np.sqrt(np.clip(np.diagonal(result.camera_cov, axis1=-2, axis2=-1), 0, None))
+    check = [(p, (result.points[used_ids.index(p)] - given[p]).tolist()) for p in compared
+             if np.isfinite(given[p]).all()]
+    out = np.asarray(snooping.rejected, dtype=np.int64)
+    flagged = [{"image": names[rows[o, 0]], "point": used_ids[rows[o, 1]], "w": float(wo), "v": vo.tolist()}
+               for o, wo, vo in zip(out, snooping.w_rejected, _misclosures(result, image_camera, rows[out], obs_xy[out]))]
+    convention_names = conv.split("-")
+    return {
+        "closerange": version("closerange"),
+        "project": project.name,
+        "object_units": project.object_units,
+        "angles": {"convention": conv, "unit": "deg" if degrees else "rad", "names": convention_names},
+        "run": {
+            "datum": f"{adj.datum}" + ("" if adj.control == "none" else f"; control {adj.control}"),
+            "observations": int(adj.n_observations), "unknowns": int(adj.n_unknowns),
+            "conditions": int(adj.n_conditions), "redundancy": int(adj.redundancy),
+            "sigma0": float(adj.sigma0), "iterations": int(adj.iterations), "converged": bool(adj.converged),
+            "termination": str(adj.termination), "time_s": float(adj.time_s),
+            "orientation": orientation.methods,
+        },
+        "failed_images": orientation.failed,
+        "warnings": warnings,
+        "cameras": [{"camera": project.cameras[c].name,
+                     "parameters": {p: {"value": float(result.cameras[i, q]),
+                                        "std": float(camera_std[i, q]) if result.free[i, q] else None}
+                                    for q, p in enumerate(CAMERA_PARAMETERS)}}
+                    for i, c in enumerate(sorted({[x.name for x in project.cameras].index(project.images[j].camera)
+                                                  for j in images}))],
+        "images": [{"image": names[i], "camera": project.images[images[i]].camera,
+                    "center": result.centers[i].tolist(), "center_std": eo_std[i, :3].tolist(),
+                    "angles": unit(angles[i]).tolist(), "angles_std": unit(angle_std[i]).tolist(),
+                    "view": (result.R[i] @ [0.0, 0.0, -1.0]).tolist(),
+                    "points": int(np.sum(img_of == i)),
+                    "rms_residual": np.sqrt(np.mean(v[img_of == i] ** 2, axis=0)).tolist()}
+                   for i in range(len(names))],
+        "points": [{"point": p, "role": role.get(p, "tie"), "XYZ": result.points[i].tolist(),
+                    "std": point_std[i].tolist(), "rays": int(rays[i])} for i, p in enumerate(used_ids)],
+        "check_points": [{"point": p, "difference": d} for p, d in check],
+        "check_rmse": np.sqrt(np.mean(np.square([d for _, d in check]), axis=0)).tolist() if check else None,
+        "residuals": {
+            "rms": np.sqrt(np.mean(v**2, axis=0)).tolist(),
+            "max_abs_w": float(np.nanmax(np.abs(w))) if w.size else 0.0,
+            "critical_w": _critical_w(alpha, 2 * len(rows)), "alpha": alpha,
+            "flagged": flagged,
+            "w": np.nan_to_num(w).ravel().tolist(),
+        },
+        "observations": [{"image": names[a], "point": used_ids[b], "xy": obs_xy[o].tolist(),
+                          "v": v[i].tolist(), "w": np.nan_to_num(w[i]).tolist()}
+                         for i, (o, a, b) in enumerate(zip(kept, img_of, pt_of))],
+    }

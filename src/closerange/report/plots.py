@@ -1,61 +1,256 @@
-"""Figures of the reports (matplotlib, no display needed)."""
+"""Figures of the reports (matplotlib's Agg canvas; no display, no pyplot state).
+
+Each figure is built by one function returning a :class:`matplotlib.figure.Figure`;
+:func:`png_bytes` renders it, so a PNG file (:func:`check_point_errors`, used by
+``closerange demo house``) and a figure inlined in the HTML report come from the
+same drawing code. The figures draw what they are given: they compute no
+photogrammetry (DESIGN.md).
+"""
 from __future__ import annotations
 
-import os
-import tempfile
-from pathlib import Path
+import io
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from ..io.files import write_bytes_atomic
 
-__all__ = ["check_point_errors"]
+__all__ = ["png_bytes", "check_point_figure", "check_point_errors", "network_figure", "residual_histogram"]
+
+# point roles and how they are drawn (in this order, so that control points end up on top)
+_ROLE_STYLE = {
+    "tie": dict(color="0.55", marker="o", label="tie points"),
+    "check": dict(color="tab:blue", marker="o", label="check points"),
+    "control": dict(color="tab:orange", marker="s", label="control points"),
+}
+_LABEL_LIMIT = 40  # more point or image labels than this clutter a figure: none are drawn
+
+
+def png_bytes(fig, dpi=100):
+    """Render ``fig`` as PNG.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+    dpi : float, dots per inch (the pixel size is ``fig.get_size_inches() * dpi``)
+
+    Returns
+    -------
+    bytes, the PNG file
+
+    Examples
+    --------
+    >>> from matplotlib.figure import Figure
+    >>> png_bytes(Figure(figsize=(2, 1)), dpi=50)[:8]
+    b'\\x89PNG\\r\\n\\x1a\\n'
+    """
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi)
+    return buffer.getvalue()
+
+
+def _equal_axes(ax, xyz):
+    """Equal scale on the three axes of a 3D plot, around the points ``xyz`` (k, 3)."""
+    xyz = xyz[np.isfinite(xyz).all(axis=1)]
+    if len(xyz) == 0:
+        return
+    low, high = xyz.min(axis=0), xyz.max(axis=0)
+    middle, half = (low + high) / 2, max((high - low).max() / 2, 1e-12)
+    ax.set_xlim(middle[0] - half, middle[0] + half)
+    ax.set_ylim(middle[1] - half, middle[1] + half)
+    ax.set_zlim(middle[2] - half, middle[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+
+
+def _label_axes(ax, units):
+    for axis, name in zip((ax.set_xlabel, ax.set_ylabel, ax.set_zlabel), "XYZ"):
+        axis(f"{name} ({units})", parse_math=False)
+
+
+def _labels(ax, xyz, labels):
+    """Text labels beside the points, unless there are too many to read."""
+    if len(labels) <= _LABEL_LIMIT:
+        for p, label in zip(xyz, labels):
+            ax.text(*p, f" {label}", fontsize=7, parse_math=False)
+
+
+def check_point_figure(points, errors, labels, control=None, centers=None, edges=None, title="Check-point errors",
+                       units="m", error_units="mm"):
+    """Figure 2 of Lu Jue: the check points with their error vectors, enlarged.
+
+    Parameters
+    ----------
+    points : (n, 3) array, object units; the check points
+    errors : (n, 3) array, ``error_units``; computed - given
+    labels : n point ids (drawn beside the points when there are at most 40)
+    control : (k, 3) array of control points to mark, optional
+    centers : (m, 3) array of perspective centres to mark, optional
+    edges : sequence of ((3,), (3,)) segments drawn as lines (e.g. the house), optional
+    title : str, first line of the title
+    units, error_units : str, labels of the object and the error units
+
+    Returns
+    -------
+    matplotlib.figure.Figure, 7 x 6 inches; the longest arrow is a tenth of
+    the diagonal of the points' extent and its error is stated in the title.
+
+    References
+    ----------
+    Lu Jue, section 4, Figure 2 (check-point errors of the house).
+
+    Examples
+    --------
+    >>> fig = check_point_figure([[0, 0, 0], [1, 1, 1]], [[1.0, 0, 0], [0, 2.0, 0]], ["1", "2"])
+    >>> fig.axes[0].get_title().splitlines()[1]
+    '(arrows enlarged; longest 2 mm)'
+    """
+    points, errors = np.asarray(points, float).reshape(-1, 3), np.asarray(errors, float).reshape(-1, 3)
+    control, centers = (np.asarray([] if a is None else a, float).reshape(-1, 3) for a in (control, centers))
+    size = np.linalg.norm(np.ptp(points, axis=0)) if len(points) > 1 else 0.0
+    longest = np.linalg.norm(errors, axis=1).max() if len(errors) else 0.0
+    enlargement = (0.1 * (size or 1.0)) / longest if longest > 0 else 1.0
+    fig = Figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    for a, b in edges or ():
+        ax.plot(*np.stack([a, b]).T, color="tab:green", lw=0.8)
+    ax.scatter(*points.T, color="tab:blue", s=12, label="check points", depthshade=False)
+    if len(control):
+        ax.scatter(*control.T, color="tab:orange", s=40, marker="s", label="control points", depthshade=False)
+    ax.quiver(*points.T, *(errors * enlargement).T, color="tab:red", arrow_length_ratio=0.25)
+    _labels(ax, points, labels)
+    if len(centers):
+        ax.scatter(*centers.T, color="darkred", s=25, marker="^", label="perspective centres", depthshade=False)
+    ax.legend(loc="upper left", fontsize=7)
+    _equal_axes(ax, np.concatenate([points, control, centers]))
+    _label_axes(ax, units)
+    ax.set_title(f"{title}\n(arrows enlarged; longest {longest:.3g} {error_units})", fontsize=9, parse_math=False)
+    return fig
 
 
 def check_point_errors(points, errors_mm, labels, path, control=None, centers=None, edges=None,
                        title="Check-point errors"):
-    """Save a Figure-2 style plot: check points with their error vectors, enlarged.
+    """Save :func:`check_point_figure` (object units m, errors in mm) as a PNG file.
 
     Parameters
     ----------
-    points : (n, 3) array, m; the check points
-    errors_mm : (n, 3) array, computed - true, mm
-    labels : n point ids
+    points, errors_mm, labels, control, centers, edges, title : see :func:`check_point_figure`
     path : str or Path of the PNG to write (written to a temporary file, then renamed)
-    control : (k, 3) array of control points to mark, optional
-    centers : (m, 3) array of perspective centres to mark, optional
-    edges : sequence of ((3,), (3,)) segments drawn as lines (e.g. the house), optional
+
+    Returns
+    -------
+    Path, the file written (840 x 720 pixels)
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     path = check_point_errors([[0, 0, 0], [1, 0, 0]], [[1, 0, 0], [0, 1, 0]], ["a", "b"],
+    ...                               pathlib.Path(folder) / "errors.png")
+    ...     path.read_bytes()[1:4]
+    b'PNG'
     """
-    points, errors_mm = np.asarray(points, float), np.asarray(errors_mm, float)
-    longest = np.linalg.norm(errors_mm, axis=1).max()
-    exaggeration = 1.5 / longest if longest > 0 else 1.0  # longest arrow 1.5 m
-    fig = plt.figure(figsize=(7, 6))
-    ax = fig.add_subplot(projection="3d")
-    for a, b in edges or ():
-        ax.plot(*np.stack([a, b]).T, color="tab:green", lw=0.8)
-    ax.scatter(*points.T, color="tab:blue", s=12, label="check points")
-    if control is not None:
-        ax.scatter(*np.asarray(control, float).T, color="tab:orange", s=40, marker="s", label="control points")
-    ax.quiver(*points.T, *(errors_mm * exaggeration).T, color="tab:red", arrow_length_ratio=0.25)
-    for p, label in zip(points, labels):
-        ax.text(*p, f" {label}", fontsize=7)
-    if centers is not None:
-        ax.scatter(*np.asarray(centers, float).T, color="darkred", s=25, marker="^", label="perspective centres")
+    fig = check_point_figure(points, errors_mm, labels, control=control, centers=centers, edges=edges, title=title)
+    return write_bytes_atomic(path, png_bytes(fig, dpi=120))
+
+
+def network_figure(centers, views, points, roles, image_labels=(), title="Network", units="m"):
+    """Figure 1 of Lu Jue: perspective centres, viewing directions and object points by role.
+
+    Parameters
+    ----------
+    centers : (m, 3) array, perspective centres, object units
+    views : (m, 3) array, unit viewing directions in object space (``R @ (0, 0, -1)``)
+    points : (n, 3) array, object points (non-finite rows are left out)
+    roles : n strings, "control" | "check" | "tie" (other roles are not drawn)
+    image_labels : m image names, drawn beside the centres when there are at most 40
+    title : str
+    units : str, label of the object units
+
+    Returns
+    -------
+    matplotlib.figure.Figure, 7 x 6 inches. The arrows are 8 % of the
+    diagonal of the scene's extent long (shorter, and the triangles smaller,
+    by sqrt(20 / m) beyond 20 images); point markers shrink with the number
+    of points so that 20 000 points stay readable.
+
+    References
+    ----------
+    Lu Jue, section 4, Figure 1 (the house and its four oblique images).
+
+    Examples
+    --------
+    >>> fig = network_figure([[0, 0, 5]], [[0, 0, -1]], [[0, 0, 0], [1, 0, 0]], ["control", "tie"], ["IMG_1"])
+    >>> [text.get_text() for text in fig.axes[0].get_legend().get_texts()]
+    ['perspective centres', 'tie points', 'control points']
+    """
+    centers, views = np.asarray(centers, float).reshape(-1, 3), np.asarray(views, float).reshape(-1, 3)
+    points, roles = np.asarray(points, float).reshape(-1, 3), np.asarray(roles, dtype=str)
+    scene = np.concatenate([centers, points])
+    scene = scene[np.isfinite(scene).all(axis=1)]
+    size = np.linalg.norm(np.ptp(scene, axis=0)) if len(scene) > 1 else 1.0
+    fig = Figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d", computed_zorder=False)  # drawn in order: control points on top
+    if len(centers):
+        crowd = min(1.0, np.sqrt(20 / len(centers)))  # beyond 20 images: smaller triangles, shorter arrows
+        ax.scatter(*centers.T, color="darkred", s=30 * crowd, marker="^", label="perspective centres",
+                   depthshade=False)
+        ax.quiver(*centers.T, *(views * 0.08 * crowd * (size or 1.0)).T, color="darkred", lw=0.8 * crowd + 0.2,
+                  arrow_length_ratio=0.3)
+        _labels(ax, centers, image_labels)
+    marker_size = float(np.clip(3000 / max(len(points), 1), 1, 16))
+    for role, style in _ROLE_STYLE.items():
+        mine = (roles == role) & np.isfinite(points).all(axis=1)
+        if mine.any():
+            scale = 2 if role == "control" else 1
+            ax.scatter(*points[mine].T, s=marker_size * scale, depthshade=False, **style)
     ax.legend(loc="upper left", fontsize=7)
-    ax.set_xlabel("X (m)")
-    ax.set_ylabel("Y (m)")
-    ax.set_zlabel("Z (m)")
-    ax.set_title(f"{title}\n(arrows: error x {exaggeration:.3g}; longest {longest:.3g} mm)", fontsize=9)
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(suffix=".png", dir=path.parent if str(path.parent) else ".")
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=120)
-        os.replace(tmp, path)
-    finally:
-        plt.close(fig)
-        if os.path.exists(tmp):
-            os.remove(tmp)
-    return path
+    _equal_axes(ax, scene)
+    _label_axes(ax, units)
+    ax.set_title(title, fontsize=9, parse_math=False)
+    return fig
+
+
+def residual_histogram(w, critical_w=None, title="Standardised residuals"):
+    """Histogram of the standardised residuals with the standard normal density overlaid.
+
+    Parameters
+    ----------
+    w : (k,) array, standardised residuals (non-finite values are left out)
+    critical_w : float, optional; drawn as vertical lines at +- critical_w
+    title : str
+
+    Returns
+    -------
+    matplotlib.figure.Figure, 7 x 3.6 inches. The bars are counts / (k *
+    bin width), so they follow the density of N(0, 1) when the residuals do;
+    the axis spans +- max(4, 1.2 critical_w), and the number of values
+    beyond it is stated in the title.
+
+    Examples
+    --------
+    >>> fig = residual_histogram([-1.0, 0.0, 0.5, 9.0], critical_w=3.3)
+    >>> fig.axes[0].get_title()
+    'Standardised residuals (4 values; 1 beyond +-4)'
+    """
+    w = np.asarray(w, float).ravel()
+    w = w[np.isfinite(w)]
+    limit = max(4.0, 1.2 * critical_w) if critical_w else 4.0
+    bins = int(np.clip(np.sqrt(len(w)), 10, 80))
+    counts, edges = np.histogram(w, bins=bins, range=(-limit, limit))
+    density = counts / (max(len(w), 1) * (edges[1] - edges[0]))
+    fig = Figure(figsize=(7, 3.6))
+    ax = fig.add_subplot()
+    ax.stairs(density, edges, fill=True, color="tab:blue", alpha=0.5, label="w")
+    t = np.linspace(-limit, limit, 400)
+    ax.plot(t, np.exp(-t**2 / 2) / np.sqrt(2 * np.pi), color="black", lw=1.2, label="N(0, 1)")
+    if critical_w:
+        ax.axvline(-critical_w, color="tab:red", ls="--", lw=1, label=f"critical |w| = {critical_w:.3g}")
+        ax.axvline(critical_w, color="tab:red", ls="--", lw=1)
+    ax.set_xlim(-limit, limit)
+    ax.set_xlabel("w")
+    ax.set_ylabel("density")
+    ax.legend(loc="upper right", fontsize=7)
+    beyond = int(np.count_nonzero(np.abs(w) > limit))
+    ax.set_title(f"{title} ({len(w)} values; {beyond} beyond +-{limit:.3g})", fontsize=9, parse_math=False)
+    fig.subplots_adjust(left=0.09, right=0.98, bottom=0.14, top=0.9)
+    return fig

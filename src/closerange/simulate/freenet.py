@@ -177,6 +177,22 @@ class FreeNetwork:
         noise = _draws(seed, trials)[0]
         return exact + 1e-3 * noise_um * noise
 
+    def project(self, case="B", deformed=True, noise_um=None, seed=0):
+        """The simulation as a project for ``closerange adjust``: one camera per image whose f, x0, y0 and
+        affinity and shear b1, b2 are calibrated (with the exterior orientation, the 11 parameters of the
+        DLT), the control points of ``case`` fixed, all others check points; approximate interior
+        orientation f = 150 mm, x0 = y0 = 0."""
+        from .network import simulated_project
+
+        noise = PAPER["noise_um"] if noise_um is None else float(noise_um)
+        if case not in CONTROL:
+            raise InputError(f"case must be one of {sorted(CONTROL)}, got {case!r}")
+        roles = ["control" if k in CONTROL[case] else "check" for k in range(_N)]
+        return simulated_project(f"freenet-{case}", [Camera(self.camera.f)] * _M, tuple(range(1, _M + 1)),
+                                 tuple(range(_N)), self.image_points(deformed, noise, seed),
+                                 1e-3 * (noise or PAPER["noise_um"]), self.points, roles,
+                                 calibrate=("f", "x0", "y0", "b1", "b2"), image_camera=range(_M))
+
     def contamination(self, seed=0, trials=None, sigma_m=PAPER["contamination_m"]):
         """Errors (25, 3) m, or (trials, 25, 3), for the contaminated control coordinates."""
         return sigma_m * _draws(seed, trials)[1]

@@ -121,6 +121,16 @@ class House:
         noise = [np.random.default_rng((seed, k)).normal(scale=noise_mm, size=exact.shape) for k in range(trials)]
         return exact + np.stack(noise)
 
+    def project(self, noise_mm=0.1, seed=0):
+        """The simulation as a project for ``closerange adjust``: the measurements of
+        :meth:`image_points` (same noise for the same seed), control points 23-25 fixed, all others check
+        points, the image sigma ``noise_mm`` (the paper's 0.1 mm when the noise is 0)."""
+        from .network import simulated_project
+
+        roles = ["control" if p in self.control_ids else "check" for p in self.point_ids]
+        return simulated_project("house", self.camera, self.image_ids, self.point_ids,
+                                 self.image_points(noise_mm, seed), noise_mm or PAPER["noise_mm"], self.points, roles)
+
 
 def house():
     """The house of Lu Jue's section 4 (see the module docstring).
@@ -154,7 +164,10 @@ _SD_KEYS = ("Xs_mm", "Ys_mm", "Zs_mm", "phi_arcsec", "omega_arcsec", "kappa_arcs
 class HouseStudy:
     """The house case study (see :func:`study`). Differences are computed - true.
 
-    ``check_differences_mm`` (22, 3): check points from the chain.
+    ``check_differences_mm`` (22, 3): check points from the chain;
+    ``bundle``: :func:`closerange.pipeline.adjust_project` of the same
+    measurements (:meth:`House.project`), the rigorous simultaneous solution
+    that ``closerange adjust`` gives.
     ``eo_differences`` (4, 6), mm and arc seconds: space resection of each
     image on the known coordinates of all 25 points (the paper's Table 2
     evaluation); ``chain_eo_differences``: the chain's own final
@@ -176,6 +189,21 @@ class HouseStudy:
     check_std_per_mm: np.ndarray
     eo_std_per_mm: np.ndarray
     chain_eo_std_per_mm: np.ndarray
+    bundle: object = None
+
+    @property
+    def bundle_check_rmse_mm(self):
+        """RMS (3,) of the check points after the bundle adjustment (closerange adjust of the same data)."""
+        return 1e3 * np.asarray(self.bundle.statistics()["check_rmse"])
+
+    @property
+    def bundle_predicted_check_std_mm(self):
+        """RMS (3,) over the check points of the bundle's predicted (a priori) standard deviations for the
+        simulated noise."""
+        b = self.bundle.bundle
+        index = [self.bundle.points.index(str(p)) for p in self.check_ids]
+        std = np.sqrt(np.diagonal(b.point_cov[index], axis1=-2, axis2=-1)) / float(b.sigma0)
+        return 1e3 * self.noise_mm / (self.noise_mm or PAPER["noise_mm"]) * np.sqrt(np.mean(std**2, axis=0))
 
     @property
     def check_rmse_mm(self):
@@ -234,6 +262,10 @@ class HouseStudy:
             "chain_eo_differences": rows(_EO_KEYS, self.chain_eo_differences),
             "predicted_chain_eo_std": rows(_SD_KEYS, self.noise_mm * self.chain_eo_std_per_mm),
             "implied_noise_mm": self.implied_noise_mm(),
+            "bundle": {"check_rmse_mm": self.bundle_check_rmse_mm.tolist(),
+                       "predicted_check_std_mm": self.bundle_predicted_check_std_mm.tolist(),
+                       "sigma0": float(self.bundle.bundle.sigma0),
+                       "redundancy": int(self.bundle.bundle.redundancy)},
             "paper": PAPER,
         }
 
@@ -259,6 +291,10 @@ class HouseStudy:
             f"  {'RMS, paper':28}" + "".join(f"{v:9.3f} " for v in PAPER["check_rmse_mm"]),
             f"  largest error: point {max_id} ({max_d[0]:.3f}, {max_d[1]:.3f}, {max_d[2]:.3f}) mm; "
             f"paper: point {PAPER['check_max_point']} ({', '.join(f'{v:.3f}' for v in PAPER['check_max_mm'])}) mm",
+            f"  {'RMS, bundle adjustment':28}" + "".join(f"{v:9.3f} " for v in self.bundle_check_rmse_mm),
+            f"  {'predicted sd (bundle)':28}" + "".join(f"{v:9.3f} " for v in self.bundle_predicted_check_std_mm),
+            "  (the bundle: closerange adjust of the same measurements, the chain as approximations, control "
+            f"fixed; sigma0 {float(self.bundle.bundle.sigma0):.3f}, redundancy {int(self.bundle.bundle.redundancy)})",
         ]
         paper_eo = np.asarray(PAPER["eo_differences"])[:, 1:]
         for title, diff, per_mm, with_paper in (
@@ -321,7 +357,7 @@ def study(noise_mm=PAPER["noise_mm"], seed=0, options=None):
     paper's Table 2 does, with the resection's own covariance as prediction.
     """
     from ..orient.resection import resection
-    from ..pipeline import ImagePoints, analytical_chain, chain_covariance
+    from ..pipeline import ImagePoints, adjust_project, analytical_chain, chain_covariance
 
     h = house()
     xy = h.image_points(noise_mm=noise_mm, seed=seed)
@@ -349,4 +385,5 @@ def study(noise_mm=PAPER["noise_mm"], seed=0, options=None):
         check_std_per_mm=np.sqrt(np.diagonal(cov_xyz, axis1=1, axis2=2))[check] * 1e3,
         eo_std_per_mm=sd(known.eo_cov(a_priori=True)),
         chain_eo_std_per_mm=sd(cov_eo),
+        bundle=adjust_project(h.project(noise_mm, seed)),
     )

@@ -1,0 +1,165 @@
+"""closerange adjust: a whole project from files to results, with no approximate values."""
+import dataclasses
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from closerange.exceptions import InputError
+from closerange.io.project import DatumSpec, load_project, write_project
+from closerange.io.results import RESULT_FILES
+from closerange.pipeline import adjust_project
+from closerange.simulate.freenet import freenet
+from closerange.simulate.house import house, study
+from closerange.simulate.network import ring_network
+
+
+def _run(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "closerange", *args], cwd=cwd, capture_output=True, text=True)
+
+
+def _truth(result, ids, points):
+    index = [list(map(str, ids)).index(p) for p in result.points]
+    return points[index]
+
+
+def _with_xy(project, xy):
+    return dataclasses.replace(project, image_points=dataclasses.replace(project.image_points, xy=xy))
+
+
+@pytest.mark.parametrize("name", ["house", "freenet", "ring"])
+def test_noise_free_simulations_come_back_to_the_truth(name):
+    truth = {"house": house, "freenet": freenet, "ring": lambda: ring_network(images=16, points=100, seed=2)}[name]()
+    project = truth.project(**({"noise_um": 0.0} if name == "freenet" else {"noise_mm": 0.0}))
+    result = adjust_project(project)
+    f = result.statistics()
+    ids = getattr(truth, "point_ids", range(25))
+    np.testing.assert_allclose(result.bundle.points, _truth(result, ids, truth.points), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(result.bundle.centers, truth.centers, rtol=0, atol=1e-9)
+    assert f["run"]["converged"] and f["failed_images"] == [] and max(f["check_rmse"]) < 1e-9
+    expected = {"house": "strip chain", "freenet": "dlt", "ring": "resection"}[name]
+    assert f["run"]["orientation"][0]["method"] == expected
+
+
+def test_the_freenet_project_predicts_its_own_check_point_scatter():
+    """Monte Carlo: 60 noise draws of Okamoto's case B as a self-calibrating metric project."""
+    net = freenet()
+    errors, variances = [], []
+    for seed in range(60):  # a loop over trials, each a whole project
+        result = adjust_project(net.project(seed=seed))
+        check = [p for p in result.statistics()["points"] if p["role"] == "check"]
+        ids = [int(p["point"]) for p in check]
+        errors.append(np.array([p["XYZ"] for p in check]) - net.points[ids])
+        b = result.bundle
+        index = [result.points.index(str(i)) for i in ids]
+        variances.append(np.diagonal(b.point_cov[index], axis1=-2, axis2=-1) / float(b.sigma0) ** 2)  # a priori
+    # the covariance is evaluated at each estimate: it varies by ~1 % between draws (self-calibration)
+    assert np.ptp(np.sqrt(variances), axis=0).max() < 0.05 * np.sqrt(np.mean(variances, axis=0)).min() * 10
+    empirical = np.sqrt(np.mean(np.square(errors), axis=0))  # (19, 3)
+    ratio = empirical / np.sqrt(np.mean(variances, axis=0))
+    pooled = np.sqrt(np.mean(ratio**2, axis=0))
+    assert np.all((pooled > 0.9) & (pooled < 1.1)), pooled  # 60 x 19 draws per axis (correlated)
+    assert np.all((ratio > 0.6) & (ratio < 1.45)), ratio.min()  # single coordinates: 60 draws each
+
+
+def test_a_gross_error_is_flagged_alone_and_removed():
+    net = ring_network(images=20, points=150, seed=8)
+    clean = net.project(seed=3)
+    xy = clean.image_points.xy.copy()
+    xy[57, 0] += 20 * net.sigma_mm
+    result = adjust_project(_with_xy(clean, xy))
+    flagged = result.statistics()["residuals"]["flagged"]
+    table = clean.image_points
+    assert [(f["image"], f["point"]) for f in flagged] == [(str(table.image[57]), str(table.point[57]))]
+    assert abs(flagged[0]["v"][0] + 20 * net.sigma_mm) < 5 * net.sigma_mm  # the misclosure shows the error
+    reference = adjust_project(clean)
+    assert reference.statistics()["residuals"]["flagged"] == []
+    std = np.sqrt(np.diagonal(reference.bundle.point_cov, axis1=-2, axis2=-1))
+    free = std > 0  # fixed control points have none
+    # the clean solution within its predicted precision (one ray less moves its point by a fraction of its std)
+    assert (np.abs(result.bundle.points - reference.bundle.points)[free] / std[free]).max() < 1.0
+
+
+def test_a_corrupted_image_is_named_and_every_other_image_is_adjusted():
+    net = ring_network(images=20, points=150, seed=9)
+    project = net.project(seed=1)
+    xy = project.image_points.xy.copy()
+    bad = project.image_points.image == net.image_ids[4]
+    xy[bad] = np.random.default_rng(2).uniform(-12, 12, (int(bad.sum()), 2))
+    f = adjust_project(_with_xy(project, xy)).statistics()
+    assert [x["image"] for x in f["failed_images"]] == [net.image_ids[4]]
+    assert len(f["images"]) == 19 and f["run"]["converged"]
+    for image in f["images"]:
+        j = net.image_ids.index(image["image"])
+        assert np.all(np.abs(np.array(image["center"]) - net.centers[j]) < 5 * np.array(image["center_std"]))
+
+
+@pytest.mark.parametrize("kind", ["minimal", "inner-7"])
+def test_minimal_and_inner_datums_give_the_truth_without_noise_and_the_same_shape_with_it(kind):
+    net = ring_network(images=16, points=100, seed=10)
+    reference = adjust_project(net.project(seed=4))
+    for noise in (0.0, None):
+        project = dataclasses.replace(net.project(noise_mm=noise, seed=4), datum=DatumSpec(kind=kind))
+        result = adjust_project(project)
+        assert result.statistics()["run"]["conditions"] == (7 if kind == "inner-7" else 0)
+        if noise == 0.0:
+            np.testing.assert_allclose(result.bundle.points, _truth(result, net.point_ids, net.points), atol=1e-9)
+        else:  # the same images and points: the shape agrees with the control datum's to its precision
+            X, Y = result.bundle.points, reference.bundle.points
+            d = np.linalg.norm(X[:, None] - X[None], axis=-1) - np.linalg.norm(Y[:, None] - Y[None], axis=-1)
+            std = np.sqrt(np.diagonal(reference.bundle.point_cov, axis1=-2, axis2=-1)).max()
+            assert np.abs(d).max() < 6 * std
+
+
+def test_inner_15_is_refused_with_a_sentence():
+    project = dataclasses.replace(freenet().project(), datum=DatumSpec(kind="inner-15"))
+    with pytest.raises(InputError, match="inner-15"):
+        adjust_project(project)
+
+
+def test_simulate_then_adjust_writes_every_result_and_matches_the_demo(tmp_path):
+    out = _run("simulate", "house", "H", "--seed", "4", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    before = {p.name: p.read_bytes() for p in (tmp_path / "H").iterdir()}
+    out = _run("adjust", "H", "--out", "R", cwd=tmp_path)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert sorted(p.name for p in (tmp_path / "R").iterdir()) == sorted(RESULT_FILES)
+    assert before == {p.name: p.read_bytes() for p in (tmp_path / "H").iterdir()}  # inputs untouched
+    f = json.loads((tmp_path / "R" / "result.json").read_text())
+    demo = study(noise_mm=0.1, seed=4)
+    np.testing.assert_allclose(1e3 * np.array(f["check_rmse"]), demo.bundle_check_rmse_mm, rtol=1e-9)
+    assert len(f["images"]) == 4 and len(f["points"]) == 25 and len(f["check_points"]) == 22
+    points = (tmp_path / "R" / "points.csv").read_text().splitlines()
+    assert points[0] == "point,role,X,Y,Z,sX,sY,sZ,rays,dX,dY,dZ" and len(points) == 26
+    assert "report.html" in out.stdout
+
+
+def test_a_project_round_trip_through_files_gives_the_same_adjustment(tmp_path):
+    project = ring_network(images=12, points=80, seed=11).project(seed=5)
+    loaded = load_project(write_project(project, tmp_path / "P"))
+    a, b = adjust_project(project), adjust_project(loaded)
+    np.testing.assert_array_equal(a.bundle.points, b.bundle.points)
+    assert a.statistics()["run"]["sigma0"] == b.statistics()["run"]["sigma0"]
+
+
+def test_bad_projects_exit_with_one_sentence_and_write_nothing(tmp_path):
+    out = _run("adjust", "missing", "--out", "R", cwd=tmp_path)
+    assert out.returncode == 1 and "missing" in out.stdout and "Traceback" not in out.stdout + out.stderr
+    assert not (tmp_path / "R").exists()
+
+
+def test_an_interrupted_run_leaves_no_result_file(tmp_path, monkeypatch):
+    import closerange.report.html as html
+    from closerange.io.results import write_results
+
+    f = adjust_project(ring_network(images=12, points=80, seed=12).project()).statistics()
+
+    def broken(figures):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(html, "render_html", broken)
+    with pytest.raises(KeyboardInterrupt):
+        write_results(f, tmp_path / "R")
+    assert not (tmp_path / "R").exists() or not any((tmp_path / "R").iterdir())
