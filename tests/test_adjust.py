@@ -7,7 +7,6 @@ import sys
 import numpy as np
 import pytest
 
-from closerange.exceptions import InputError
 from closerange.io.project import DatumSpec, load_project, write_project
 from closerange.io.results import RESULT_FILES
 from closerange.pipeline import adjust_project
@@ -113,10 +112,22 @@ def test_minimal_and_inner_datums_give_the_truth_without_noise_and_the_same_shap
             assert np.abs(d).max() < 6 * std
 
 
-def test_inner_15_is_refused_with_a_sentence():
-    project = dataclasses.replace(freenet().project(), datum=DatumSpec(kind="inner-15"))
-    with pytest.raises(InputError, match="inner-15"):
-        adjust_project(project)
+def test_inner_15_runs_the_general_bundle_in_the_dlt_parameters():
+    net = freenet()
+    exact = adjust_project(dataclasses.replace(net.project(noise_um=0.0), datum=DatumSpec(kind="inner-15")))
+    f = exact.statistics()
+    assert f["run"]["conditions"] == 15 and f["run"]["redundancy"] == 2 * 75 - (3 * 11 + 3 * 25 - 15)
+    assert [m["method"] for m in f["run"]["orientation"]] == ["dlt"] * 3
+    np.testing.assert_allclose(exact.bundle.points, _truth(exact, range(25), net.points), rtol=0, atol=1e-8)
+    np.testing.assert_allclose(exact.bundle.L, net.dlt(), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(exact.bundle.centers, net.centers, rtol=0, atol=1e-8)
+    # with noise: the same sigma0 as the particular solution of the same measurements (datum-invariant)
+    noisy = net.project(seed=2)
+    free = adjust_project(dataclasses.replace(noisy, datum=DatumSpec(kind="inner-15"))).statistics()["run"]
+    fixed = adjust_project(noisy).statistics()["run"]  # 6 fixed control points: 15 + 3 redundant coordinates
+    assert free["redundancy"] == fixed["redundancy"] - 3
+    v2 = [run["sigma0"] ** 2 * run["redundancy"] for run in (free, fixed)]
+    assert v2[0] <= v2[1] * (1 + 1e-9)  # fixing 3 more coordinates can only add to v^T P v
 
 
 def test_simulate_then_adjust_writes_every_result_and_matches_the_demo(tmp_path):
@@ -163,3 +174,15 @@ def test_an_interrupted_run_leaves_no_result_file(tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         write_results(f, tmp_path / "R")
     assert not (tmp_path / "R").exists() or not any((tmp_path / "R").iterdir())
+
+
+def test_the_50_image_ring_is_adjusted_in_seconds_and_its_report_shows_every_image_and_point(tmp_path):
+    assert _run("simulate", "ring", "G", cwd=tmp_path).returncode == 0
+    out = _run("adjust", "G", "--out", "R", cwd=tmp_path)
+    assert out.returncode == 0, out.stdout + out.stderr
+    f = json.loads((tmp_path / "R" / "result.json").read_text())
+    assert len(f["images"]) == 50 and f["failed_images"] == [] and f["run"]["converged"]
+    assert f["run"]["time_s"] < 30  # the bundle (typically 1-2 s here; the whole command ~5 s)
+    html = (tmp_path / "R" / "report.html").read_text()
+    assert all(f">{image['image']}<" in html for image in f["images"])
+    assert all(f">{p['point']}<" in html for p in f["points"])

@@ -33,6 +33,7 @@ import numpy as np
 from .camera import Camera
 from .exceptions import CloserangeError, InputError
 from .orient.absolute import absolute_orientation
+from .orient.dlt import dlt
 from .orient.intersection import intersect, linear_intersection
 from .orient.relative import relative_orientation
 from .orient.resection import resection
@@ -393,7 +394,8 @@ class NetworkOrientation:
     ``{"image", "method", "detail"}`` in the order they were oriented;
     ``failed`` ``{"image", "reason"}``; ``frame`` ``"object"`` (tied to the
     control points) or ``"model"`` (no control: the first pair's model frame,
-    base 1).
+    base 1); ``cameras`` the camera of each image as used for its rays (the
+    given one, or the DLT's decomposition where the DLT oriented it).
     """
 
     image_ids: tuple
@@ -405,6 +407,7 @@ class NetworkOrientation:
     methods: list
     failed: list
     frame: str
+    cameras: list
 
     def summary(self):
         lines = [f"orientation without approximate values: {int(self.oriented.sum())} of {len(self.image_ids)} "
@@ -448,10 +451,11 @@ class _Network:
             return self.fail(j, f"its {len(xy)} {what} are {reason}")
         try:
             if self.uncalibrated[j] and len(xy) >= 6 and _collinear(XYZ, "object", planar=True) is None:
-                from .orient.dlt import dlt
                 d = dlt(xy, XYZ, sigma=sigma, options=self.options)
                 parts = d.decompose()
                 R, C, sigma0, converged = parts.R, parts.center, d.sigma0, d.converged
+                if converged and sigma0 <= CORRUPT_SIGMA0:
+                    self.cams[j] = parts.camera()  # its rays: with the DLT's interior orientation
                 method, detail = "dlt", f"on {len(xy)} {what} (f = {parts.f:.4g} mm from the DLT)"
             else:
                 o = resection(xy, XYZ, self.cams[j], sigma=sigma, options=self.options)
@@ -481,8 +485,8 @@ class _Network:
         d = np.einsum("oij,poj->poi", self.R[imgs], v)
         d /= np.linalg.norm(d, axis=-1, keepdims=True)
         seen = rays[imgs][:, todo].T  # (p, o)
-        M = np.eye(3) * seen.sum(axis=1)[:, None, None] - np.einsum("po,poi,poj->pij", seen, np.nan_to_num(d),
-                                                                     np.nan_to_num(d))
+        d = np.nan_to_num(d)
+        M = np.eye(3) * seen.sum(axis=1)[:, None, None] - np.einsum("po,poi,poj->pij", seen, d, d)
         ev = np.linalg.eigvalsh(M)
         good = ev[:, 0] >= (1 - np.cos(MIN_RAY_ANGLE)) / 2 * ev[:, -1]
         if not good.any():
@@ -678,7 +682,8 @@ def orient_network(image_points, cameras, control, sigma=None, uncalibrated=None
                     f"images); resection needs {MIN_CONTROL_RESECTION} control or {MIN_TIE_RESECTION} intersected "
                     "points" if net.oriented.any() else "no image pair could be relatively oriented")
     failed = [{"image": str(net.ids[j]), "reason": reason} for j, reason in sorted(net.failed.items())]
-    return NetworkOrientation(net.ids, net.pids, net.R, net.C, net.X, net.oriented, net.methods, failed, net.frame)
+    return NetworkOrientation(net.ids, net.pids, net.R, net.C, net.X, net.oriented, net.methods, failed, net.frame,
+                              net.cams)
 
 
 # --------------------------------------------------------------------------
@@ -743,7 +748,13 @@ def adjust_project(project, options=None, progress=None):
       of the third (object_points.csv order); further control points are
       then compared like check points;
     * datum ``"inner-7"`` ignores control coordinates in the adjustment
-      (the approximations are in their frame when there are 3 or more).
+      (the approximations are in their frame when there are 3 or more);
+    * datum ``"inner-15"`` adjusts the general bundle in the 11 DLT
+      parameters of every image (Okamoto eqs. 5-12; the interior orientation
+      of each image is free, distortion is not modelled) with the 15
+      projective inner constraints, started from the orientation; each
+      image's EO and (f, x0, y0, b1, b2) are the decomposition of its DLT,
+      their covariance propagated from the DLT parameters'.
 
     Parameters
     ----------
@@ -763,8 +774,10 @@ def adjust_project(project, options=None, progress=None):
         A project that cannot be adjusted (no image oriented, too few control
         points in the oriented images, a datum that the points do not fix).
     """
+    from .bundle.datum import projective
+    from .bundle.general import DLTCameras
     from .bundle.metric import MetricNetwork, metric_bundle
-    from .bundle.solver import Control, Observations, Options
+    from .bundle.solver import Control, Observations, Options, solve
     from .bundle.stats import data_snooping
 
     say = progress or (lambda step: None)
@@ -788,9 +801,6 @@ def adjust_project(project, options=None, progress=None):
     given_sigma = dict(zip((str(p) for p in objects.point), objects.sigma))
     control = [p for p in point_ids if role.get(p) == "control"]
     kind = project.datum.kind
-    if kind == "inner-15":
-        raise InputError("datum 'inner-15' (projective inner constraints) belongs to DLT networks: "
-                         "closerange adjust orients metric cameras; use datum 'inner-7', 'minimal' or 'control'")
     say("orientation")
     orientation = orient_network(ImagePoints(image_names, point_ids, xy), cams,
                                  ([point_ids.index(p) for p in control], np.array([given[p] for p in control])),
@@ -823,8 +833,9 @@ def adjust_project(project, options=None, progress=None):
     if kind == "control":
         has_sigma = [bool(np.isfinite(given_sigma[p]).all()) for p in ctrl]
         if any(has_sigma) and not all(has_sigma):
-            raise InputError(f"project {project.name}: control points {', '.join(p for p, s in zip(ctrl, has_sigma) if not s)} "
-                             "have no standard deviations while others do: give all or none (none: fixed)")
+            bare = ", ".join(p for p, s in zip(ctrl, has_sigma) if not s)
+            raise InputError(f"project {project.name}: control points {bare} have no standard deviations while "
+                             "others do: give all or none (none: fixed)")
         network_control = Control(np.array([used_ids.index(p) for p in ctrl], dtype=np.int64),
                                   np.array([given[p] for p in ctrl]).reshape(-1, 3),
                                   mode="weighted" if ctrl and all(has_sigma) else "fixed",
@@ -846,12 +857,23 @@ def adjust_project(project, options=None, progress=None):
                                  "adjustment (not measured in two oriented images)")
             datum_points = tuple(used_ids.index(p) for p in project.datum.points)
     start_R, start_C, start_X = orientation.R[images], orientation.centers[images], orientation.points[pts]
+    if kind == "inner-15":  # the general bundle in the 11 DLT parameters of every image (Okamoto)
+        camera_names = [f"{image_names[i]} (DLT)" for i in images]
+        image_camera = tuple(range(len(images)))
+        start_L = _dlt_parameters(start_R, start_C, [orientation.cameras[i] for i in images])
 
-    def bundle(kept):
-        obs = Observations(rows[kept, 0], rows[kept, 1], obs_xy[kept], obs_sigma[kept])
-        network = MetricNetwork(obs, image_camera, cameras, free=free, control=network_control, datum=kind,
-                                datum_points=datum_points)
-        return metric_bundle(network, start_R, start_C, start_X, options)
+        def bundle(kept):
+            obs = Observations(rows[kept, 0], rows[kept, 1], obs_xy[kept], obs_sigma[kept])
+            return ProjectiveResult.of(solve(DLTCameras(), start_L, start_X, obs,
+                                             datum=projective(points=datum_points), options=options))
+    else:
+        camera_names = [project.cameras[c].name for c in used_cameras]
+
+        def bundle(kept):
+            obs = Observations(rows[kept, 0], rows[kept, 1], obs_xy[kept], obs_sigma[kept])
+            network = MetricNetwork(obs, image_camera, cameras, free=free, control=network_control, datum=kind,
+                                    datum_points=datum_points)
+            return metric_bundle(network, start_R, start_C, start_X, options)
 
     say("bundle adjustment")
     first = bundle(np.arange(len(rows)))
@@ -864,10 +886,87 @@ def adjust_project(project, options=None, progress=None):
 
     snooping = data_snooping(adjust, len(rows), critical=_critical_w(alpha, 2 * len(rows)))
     result = finals["result"]
-    figures = _figures(project, orientation, result, snooping, images, image_camera, used_ids, rows, obs_xy, given,
-                       role, compared, warnings, alpha)
+    figures = _figures(project, orientation, result, snooping, images, image_camera, camera_names, used_ids, rows,
+                       obs_xy, given, role, compared, warnings, alpha)
     return ProjectResult(project, orientation, result, snooping, tuple(image_names[i] for i in images), used_ids,
                          figures)
+
+
+def _dlt_parameters(R, centers, cameras):
+    """(m, 11) DLT parameters of metric images: ``P = K R^T [I | -C]`` scaled to ``P_34 = 1``, with
+    ``K = [[f / (1 + b1), -b2 f / (1 + b1), -x0], [0, f, -y0], [0, 0, -1]]`` (from ``X - C = lambda R (a, -f)``,
+    ``a = [[1 + b1, b2], [0, 1]] (x - x0, y - y0)``, DESIGN.md); radial and decentring distortion are left out."""
+    def K(c):
+        b1, b2 = (0.0, 0.0) if c.distortion is None else (c.distortion.b1, c.distortion.b2)
+        return [[c.f / (1 + b1), -b2 * c.f / (1 + b1), -c.x0], [0.0, c.f, -c.y0], [0.0, 0.0, -1.0]]
+
+    K = np.array([K(c) for c in cameras])
+    Rt = np.swapaxes(R, -1, -2)
+    P = K @ np.concatenate([Rt, -(Rt @ centers[..., None])], axis=-1)
+    return (P / P[:, 2:3, 3:4]).reshape(len(P), 12)[:, :11]
+
+
+@dataclass
+class ProjectiveResult:
+    """The general (DLT) bundle of a project with datum ``"inner-15"``, in the fields of a metric result.
+
+    ``L`` (m, 11) the DLT parameters; ``R``, ``centers`` and ``cameras`` (m, 10) (f, x0, y0, b1, b2 per
+    image, no distortion) their decomposition (Okamoto eq. 1 / closerange.orient.dlt.decompose);
+    ``eo_cov`` (m, 6, 6) of (Xs, Ys, Zs, theta) and ``camera_cov`` propagated from the covariance of
+    ``L`` through the decomposition (central differences); ``points``, ``point_cov``, ``residuals`` and
+    ``adjustment`` (closerange.bundle.solver.BundleResult) as the solver gives them.
+    """
+
+    L: np.ndarray
+    R: np.ndarray
+    centers: np.ndarray
+    cameras: np.ndarray
+    free: np.ndarray
+    eo_cov: np.ndarray
+    camera_cov: np.ndarray
+    points: np.ndarray
+    point_cov: np.ndarray
+    residuals: np.ndarray
+    sigma0: float
+    redundancy: int
+    adjustment: object
+
+    @classmethod
+    def of(cls, adjustment):
+        from .bundle.metric import CAMERA_PARAMETERS
+        from .orient.dlt import decompose
+        L = adjustment.cameras
+        m = len(L)
+        h = 1e-7 * np.maximum(np.abs(L), 1e-12)  # (m, 11)
+        steps = np.concatenate([np.eye(11), -np.eye(11)])[None] * h[:, None, :]  # (m, 22, 11)
+        d = decompose(np.concatenate([L[:, None], L[:, None] + steps], axis=1))  # (m, 23)
+
+        def values(d):
+            small = d.R[:, 1:] @ np.swapaxes(d.R[:, :1], -1, -2)  # exp([theta]x) ~ R' R^T
+            theta = np.stack([small[..., 2, 1] - small[..., 1, 2], small[..., 0, 2] - small[..., 2, 0],
+                              small[..., 1, 0] - small[..., 0, 1]], axis=-1) / 2
+            interior = np.stack([d.f, d.x0, d.y0, d.b1, d.b2], axis=-1)[:, 1:]
+            return np.concatenate([d.center[:, 1:], theta, interior], axis=-1)  # (m, 22, 11)
+
+        v = values(d)
+        J = np.swapaxes((v[:, :11] - v[:, 11:]) / (2 * h[:, :, None]), -1, -2)  # (m, 11 outputs, 11 L)
+        P = 11 * np.arange(m)[:, None] + np.arange(11)
+        cov_L = adjustment.camera_cov[P[:, :, None], P[:, None, :]]  # (m, 11, 11)
+        cov = J @ cov_L @ np.swapaxes(J, -1, -2)
+        interior = [CAMERA_PARAMETERS.index(p) for p in ("f", "x0", "y0", "b1", "b2")]
+        cameras = np.zeros((m, len(CAMERA_PARAMETERS)))
+        cameras[:, interior] = np.stack([d.f, d.x0, d.y0, d.b1, d.b2], axis=-1)[:, 0]
+        free = np.zeros(cameras.shape, bool)
+        free[:, interior] = True
+        camera_cov = np.zeros((m, len(CAMERA_PARAMETERS), len(CAMERA_PARAMETERS)))
+        camera_cov[:, np.array(interior)[:, None], np.array(interior)[None, :]] = cov[:, 6:, 6:]
+        return cls(L=L, R=d.R[:, 0], centers=d.center[:, 0], cameras=cameras, free=free, eo_cov=cov[:, :6, :6],
+                   camera_cov=camera_cov, points=adjustment.points, point_cov=adjustment.point_cov,
+                   residuals=adjustment.residuals, sigma0=adjustment.sigma0, redundancy=adjustment.redundancy,
+                   adjustment=adjustment)
+
+    def summary(self):
+        return self.adjustment.summary()
 
 
 def _critical_w(alpha, tests):
@@ -889,14 +988,17 @@ def _angle_std(R, eo_cov, convention):
 def _misclosures(result, image_camera, rows, xy):
     """Computed - corrected measured image coordinates (k, 2) mm of observations left out of ``result``."""
     from .bundle.metric import brown_correction
+    if isinstance(result, ProjectiveResult):
+        from .orient.dlt import dlt_projection
+        return dlt_projection(result.L[rows[:, 0]], result.points[rows[:, 1]][:, None, :])[0][:, 0] - xy
     R, C = result.R[rows[:, 0]], result.centers[rows[:, 0]]
     u = np.einsum("kji,kj->ki", R, result.points[rows[:, 1]] - C)
     cam = result.cameras[np.asarray(image_camera, dtype=np.int64)[rows[:, 0]]]
     return -cam[:, :1] * u[:, :2] / u[:, 2:] - brown_correction(xy - cam[:, 1:3], cam)[0]
 
 
-def _figures(project, orientation, result, snooping, images, image_camera, used_ids, rows, obs_xy, given, role,
-             compared, warnings, alpha):
+def _figures(project, orientation, result, snooping, images, image_camera, camera_names, used_ids, rows, obs_xy,
+             given, role, compared, warnings, alpha):
     """The result.json figure set (see closerange.io.results and closerange.report.html)."""
     from importlib.metadata import version
 
@@ -918,8 +1020,9 @@ def _figures(project, orientation, result, snooping, images, image_camera, used_
     check = [(p, (result.points[used_ids.index(p)] - given[p]).tolist()) for p in compared
              if np.isfinite(given[p]).all()]
     out = np.asarray(snooping.rejected, dtype=np.int64)
+    misclosures = _misclosures(result, image_camera, rows[out], obs_xy[out])
     flagged = [{"image": names[rows[o, 0]], "point": used_ids[rows[o, 1]], "w": float(wo), "v": vo.tolist()}
-               for o, wo, vo in zip(out, snooping.w_rejected, _misclosures(result, image_camera, rows[out], obs_xy[out]))]
+               for o, wo, vo in zip(out, snooping.w_rejected, misclosures)]
     convention_names = conv.split("-")
     return {
         "closerange": version("closerange"),
@@ -936,13 +1039,12 @@ def _figures(project, orientation, result, snooping, images, image_camera, used_
         },
         "failed_images": orientation.failed,
         "warnings": warnings,
-        "cameras": [{"camera": project.cameras[c].name,
+        "cameras": [{"camera": name,
                      "parameters": {p: {"value": float(result.cameras[i, q]),
                                         "std": float(camera_std[i, q]) if result.free[i, q] else None}
                                     for q, p in enumerate(CAMERA_PARAMETERS)}}
-                    for i, c in enumerate(sorted({[x.name for x in project.cameras].index(project.images[j].camera)
-                                                  for j in images}))],
-        "images": [{"image": names[i], "camera": project.images[images[i]].camera,
+                    for i, name in enumerate(camera_names)],
+        "images": [{"image": names[i], "camera": camera_names[image_camera[i]],
                     "center": result.centers[i].tolist(), "center_std": eo_std[i, :3].tolist(),
                     "angles": unit(angles[i]).tolist(), "angles_std": unit(angle_std[i]).tolist(),
                     "view": (result.R[i] @ [0.0, 0.0, -1.0]).tolist(),
