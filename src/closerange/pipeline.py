@@ -734,8 +734,9 @@ def adjust_project(project, options=None, progress=None):
     (:func:`closerange.bundle.metric.metric_bundle`) adjusts every oriented
     image and every point seen in two of them with the project's datum and
     self-calibration; Baarda's data snooping
-    (:func:`closerange.bundle.stats.data_snooping`, critical value from the
-    project's ``alpha``) removes gross errors one at a time.
+    (:func:`closerange.bundle.stats.data_snooping`, Sidak's critical value
+    for the project's family-wise ``alpha``, default 5 %) removes gross
+    errors one at a time.
 
     Decisions (documented for the user):
 
@@ -778,11 +779,11 @@ def adjust_project(project, options=None, progress=None):
     from .bundle.general import DLTCameras
     from .bundle.metric import MetricNetwork, metric_bundle
     from .bundle.solver import Control, Observations, Options, solve
-    from .bundle.stats import data_snooping
+    from .bundle.stats import ALPHA, data_snooping
 
     say = progress or (lambda step: None)
     settings = dict(project.adjustment)
-    alpha = float(settings.pop("alpha", 0.001))
+    alpha = float(settings.pop("alpha", ALPHA))
     if options is None:
         options = Options(method="levenberg-marquardt", step_tolerance=1e-8, **settings)
     table, objects = project.image_points, project.object_points
@@ -884,10 +885,10 @@ def adjust_project(project, options=None, progress=None):
         finals["result"] = first if len(kept) == len(rows) else bundle(kept)
         return finals["result"].adjustment, kept
 
-    snooping = data_snooping(adjust, len(rows), critical=_critical_w(alpha, 2 * len(rows)))
+    snooping = data_snooping(adjust, len(rows), alpha=alpha)
     result = finals["result"]
     figures = _figures(project, orientation, result, snooping, images, image_camera, camera_names, used_ids, rows,
-                       obs_xy, given, role, compared, warnings, alpha)
+                       obs_xy, given, role, compared, warnings)
     return ProjectResult(project, orientation, result, snooping, tuple(image_names[i] for i in images), used_ids,
                          figures)
 
@@ -969,12 +970,6 @@ class ProjectiveResult:
         return self.adjustment.summary()
 
 
-def _critical_w(alpha, tests):
-    """Critical |w| for a family-wise significance ``alpha`` over ``tests`` two-sided w-tests (Sidak)."""
-    from scipy.stats import norm
-    return float(norm.isf(-np.expm1(np.log1p(-alpha) / tests) / 2))
-
-
 def _angle_std(R, eo_cov, convention):
     """(m, 3) standard deviations of the angles from the covariance of (Xs, Ys, Zs, theta) (rad)."""
     from .rotation import angles_jacobian
@@ -998,7 +993,7 @@ def _misclosures(result, image_camera, rows, xy):
 
 
 def _figures(project, orientation, result, snooping, images, image_camera, camera_names, used_ids, rows, obs_xy,
-             given, role, compared, warnings, alpha):
+             given, role, compared, warnings):
     """The result.json figure set (see closerange.io.results and closerange.report.html)."""
     from importlib.metadata import version
 
@@ -1058,7 +1053,7 @@ def _figures(project, orientation, result, snooping, images, image_camera, camer
         "residuals": {
             "rms": np.sqrt(np.mean(v**2, axis=0)).tolist(),
             "max_abs_w": float(np.nanmax(np.abs(w))) if w.size else 0.0,
-            "critical_w": _critical_w(alpha, 2 * len(rows)), "alpha": alpha,
+            "critical_w": float(snooping.critical), "alpha": float(snooping.alpha),
             "flagged": flagged,
             "w": np.nan_to_num(w).ravel().tolist(),
         },

@@ -115,6 +115,34 @@ def test_metric_inner_constraints_least_trace():
     assert np.trace(with_cameras.point_cofactor_full) > np.trace(Q)  # least trace over the points only
 
 
+@pytest.mark.parametrize("points", [None, [0, 4, 9, 12]])
+def test_inner_constraint_cofactors_of_cameras_and_points_equal_the_bordered_dense_inverse(points):
+    obs = observations(NET, "metric", noise=0.01, sigma=0.01)
+    model = MetricCameras(NET["camera"])
+    result = solve(model, NET["state"], NET["points"], obs, datum=datum.similarity(points=points),
+                   options=Options(max_iterations=1, full_point_covariance=True))
+    # the dense reference at the same state: [[N, C^T], [C, 0]]^-1 with C = G_points^T over the datum points
+    A, _, p = design_matrix(model, result.cameras, result.points, obs)
+    Gc, Gp = datum.similarity_vectors(result.cameras[:, :3], result.points)
+    rows = np.ones(15, bool) if points is None else np.isin(np.arange(15), points)
+    C = np.concatenate([np.zeros((4 * 6, 7)), (Gp * rows[:, None, None]).reshape(-1, 7)]).T
+    u = A.shape[1]
+    bordered = np.block([[A.T @ (A * p[:, None]), C.T], [C, np.zeros((7, 7))]])
+    Q = np.linalg.inv(bordered)[:u, :u]
+    P = 24
+    scale = np.abs(Q).max()
+    np.testing.assert_allclose(result.camera_cofactor, Q[:P, :P], atol=1e-9 * scale)
+    np.testing.assert_allclose(result.camera_point_cofactor, Q[:P, P:], atol=1e-9 * scale)
+    np.testing.assert_allclose(result.point_cofactor_full, Q[P:, P:], atol=1e-9 * scale)
+    assert np.abs(Q[:P, P:]).max() > 1e-3 * scale  # the cross cofactor is not small
+    # and every datum is the S-transformation of it, cameras included (G with the camera rows)
+    G = np.concatenate([Gc.reshape(-1, 7), Gp.reshape(-1, 7)])
+    W = np.r_[np.zeros(P), np.repeat(rows, 3)].astype(float)
+    S = datum.s_transformation(G, W)
+    other = datum.s_transformation(G, np.r_[np.zeros(P), np.ones(45)])
+    np.testing.assert_allclose(S @ (other @ Q @ other.T) @ S.T, Q, atol=1e-9 * scale)
+
+
 def test_s_transformation_properties_and_errors():
     G = datum.projective_vectors(NET["L"], NET["points"])[1].reshape(-1, 15)
     W = np.random.default_rng(1).uniform(size=len(G))

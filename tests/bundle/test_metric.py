@@ -4,7 +4,8 @@ import pytest
 from helpers import assert_jacobian
 
 import closerange
-from closerange.bundle import (Control, DatumType, MetricNetwork, Observations, Options, change_datum, metric_bundle)
+from closerange.bundle import (Control, DatumType, MetricNetwork, Observations, Options, change_datum, datum,
+                               metric_bundle)
 from closerange.bundle.metric import MetricModel, brown_correction, camera_from_vector, camera_vector
 from closerange.exceptions import DatumDefectError, DegenerateGeometryError, InputError
 from closerange.pipeline import ImagePoints, analytical_chain
@@ -132,8 +133,8 @@ def test_noise_free_self_calibration_converges_to_the_truth_from_far_starts(seed
     network = MetricNetwork(obs, net["image_camera"], (camera_from_vector(start_camera),), free=SELF_CALIBRATION,
                             control=Control(control, net["points"][control]))
     R0, C0, X0 = perturbed_start(net, seed, degrees=30.0, fraction=0.1)
-    result = metric_bundle(network, R0, C0, X0, options={"method": "levenberg-marquardt", "max_iterations": 100,
-                                                            "step_tolerance": 1e-10})
+    result = metric_bundle(network, R0, C0, X0,
+                           options={"method": "levenberg-marquardt", "max_iterations": 100, "step_tolerance": 1e-10})
     assert result.converged
     assert np.abs(result.points - net["points"]).max() < 1e-9 * 10.0
     assert np.abs(result.centers - net["centers"]).max() < 1e-9 * 25.0
@@ -216,6 +217,134 @@ def test_minimal_and_inner_datums_give_the_same_shape_and_s_transformations_conn
     from closerange.bundle.datum import similarity_vectors
     G = similarity_vectors(np.zeros((1, 3)), moved)[1].reshape(-1, 7)
     assert np.abs(G.T @ (moved - reference).ravel()).max() < 1e-12
+
+
+def _reprojection(result, network):
+    """Residuals (k, 2) and Jacobians of the observations that took part, at the result's orientation and points."""
+    obs, kept = network.observations, result.observation_index
+    model = MetricModel(network.image_camera, network.free_mask(), np.asarray(obs.camera)[kept],
+                        np.asarray(obs.xy)[kept][None])
+    images = np.concatenate([result.centers, result.R.reshape(-1, 9)], axis=-1)[None]
+    v, Jc, Jp = model.residuals((images, result.cameras[None]), result.points[None][:, np.asarray(obs.point)[kept]])
+    return v[0], Jc[0], Jp[0], model.columns, np.asarray(obs.point)[kept]
+
+
+def _observation_cofactors(result, network):
+    """A_o Q A_o^T (k, 2, 2) from the whole cofactor matrix (outer unknowns, cross, points) of ``result``."""
+    _, Jc, Jp, columns, point = _reprojection(result, network)
+    adj = result.adjustment
+    P, n = adj.camera_cofactor.shape[-1], len(result.points)
+    Q = np.zeros((P + 1 + 3 * n,) * 2)  # with a zero row and column for the held parameters
+    Q[:P, :P], Q[:P, P + 1:], Q[P + 1:, P + 1:] = adj.camera_cofactor, adj.camera_point_cofactor, \
+        adj.point_cofactor_full
+    Q[P + 1:, :P] = adj.camera_point_cofactor.T
+    cols = np.concatenate([columns, P + 1 + 3 * point[:, None] + np.arange(3)], axis=1)
+    J = np.concatenate([Jc, Jp], axis=-1)
+    return J @ Q[cols[:, :, None], cols[:, None, :]] @ np.swapaxes(J, -1, -2)
+
+
+def test_change_datum_of_a_result_equals_the_inner_constraint_solution():
+    net = metric_network(m=6, n=25, seed=5)
+    noise = np.random.default_rng(2).normal(scale=0.002, size=(2,) + net["xy"].shape)
+    free, check = ("f", "x0", "y0", "k1"), np.array([20, 24])
+    options = Options(method="levenberg-marquardt", step_tolerance=1e-10, full_point_covariance=True)
+
+    def network(kind, camera, datum_points=None, trial=0):
+        obs = Observations(net["image"], net["point"], net["xy"] + noise[trial], sigma=0.002)
+        control = Control([0, 1, 2], net["points"][:3], axes=[[1, 1, 1], [1, 1, 1], [0, 0, 1]]) \
+            if kind == "minimal" else None
+        return MetricNetwork(obs, net["image_camera"], (camera_from_vector(camera),), free=free, control=control,
+                             datum=kind, datum_points=datum_points, check=(check, net["points"][check]))
+
+    minimal_network = network("minimal", net["cameras"][0])
+    minimal = metric_bundle(minimal_network, net["R"], net["centers"], net["points"], options)
+    assert minimal.converged
+
+    def relative(a, b):
+        a, b = np.nan_to_num(a), np.nan_to_num(b)
+        return np.abs(a - b).max() / np.abs(b).max()
+
+    def same(changed, inner):
+        assert inner.converged
+        for name in ("R", "centers", "points", "check_points", "cameras"):
+            assert relative(getattr(changed, name), getattr(inner, name)) < 1e-10, name
+        for name in ("eo_cov", "point_cov", "cov", "camera_cov"):
+            assert relative(getattr(changed, name), getattr(inner, name)) < 1e-8, name
+        for name in ("camera_point_cofactor", "point_cofactor_full"):
+            assert relative(getattr(changed.adjustment, name), getattr(inner.adjustment, name)) < 1e-8, name
+
+    # the inner datum over all points and over a subset, started at the minimal solution (which it keeps)
+    subset = (3, 7, 11, 15, 19, 23)
+    for datum_points in (None, subset):
+        inner = metric_bundle(network("inner-7", minimal.cameras[0], datum_points), minimal.R, minimal.centers,
+                              minimal.points, options)
+        changed = minimal.change_datum(datum_points=datum_points)
+        same(changed, inner)
+        assert changed.adjustment.datum.startswith(inner.adjustment.datum + ", S-transformed from minimal")
+        # least trace over the datum points: less than the minimal datum's and than any other datum's
+        rows = np.repeat(np.isin(np.arange(25), subset if datum_points else np.setdiff1d(np.arange(25), check)), 3)
+        Q = changed.adjustment.point_cofactor_full
+        trace = np.trace(Q[rows][:, rows])
+        assert trace < np.trace(minimal.adjustment.point_cofactor_full[rows][:, rows])
+        G = datum.similarity_vectors(np.zeros((0, 3)), changed.points)[1].reshape(-1, 7)
+        rng = np.random.default_rng(1)
+        for _ in range(10):
+            S = datum.s_transformation(G, rng.uniform(0.1, 1.0, 75) * rows)
+            assert np.trace((S @ Q @ S.T)[rows][:, rows]) >= trace * (1 - 1e-12)
+    # onto another reference: everything moves (scale 1.5, big rotation), the covariances rotate and scale
+    rng = np.random.default_rng(3)
+    reference = 1.5 * minimal.points @ closerange.rotation.from_angles(0.3, -0.2, 2.5).T + [10.0, -20.0, 5.0]
+    reference = reference + rng.normal(scale=0.01, size=reference.shape)
+    moved = minimal.change_datum(reference=reference)
+    same(moved, metric_bundle(network("inner-7", minimal.cameras[0]), moved.R, moved.centers, moved.points, options))
+    G = datum.similarity_vectors(np.zeros((0, 3)), moved.points)[1]
+    G[check] = 0.0
+    assert np.abs(G.reshape(-1, 7).T @ (moved.points - reference).ravel()).max() < 1e-10
+    # datum-invariant: the residuals reprojected from the moved images and points, the cofactors of the adjusted
+    # observations (from the whole cofactor matrix), the variance of a ratio of distances; sigma0 is kept
+    v = _reprojection(moved, minimal_network)[0]
+    np.testing.assert_allclose(v, minimal.residuals, rtol=0, atol=1e-9 * np.abs(minimal.residuals).max())
+    computed = minimal.adjustment.computed_cofactor
+    for result in (minimal, changed, moved):
+        np.testing.assert_allclose(_observation_cofactors(result, minimal_network), computed, rtol=0,
+                                   atol=1e-7 * np.abs(computed).max())
+    np.testing.assert_array_equal(moved.sigma0, minimal.sigma0)
+    np.testing.assert_array_equal(moved.camera_cov, minimal.camera_cov)  # a similarity leaves the camera alone
+
+    def ratio_variance(result, pairs=((4, 9), (5, 13))):
+        X = result.points
+        g = np.zeros((25, 3))
+        (a, b), (c, d) = pairs
+        d1, d2 = np.linalg.norm(X[a] - X[b]), np.linalg.norm(X[c] - X[d])
+        g[a], g[b] = (X[a] - X[b]) / d1 / d2, -(X[a] - X[b]) / d1 / d2
+        g[c], g[d] = -d1 / d2**2 * (X[c] - X[d]) / d2, d1 / d2**2 * (X[c] - X[d]) / d2
+        return g.ravel() @ result.adjustment.point_cofactor_full @ g.ravel()
+
+    for result in (changed, moved):
+        assert abs(ratio_variance(result) / ratio_variance(minimal) - 1) < 1e-8
+    # a distance is not datum-invariant when the datum includes the scale: fixed in the minimal datum (points 0
+    # and 1 are fixed), not in the inner one
+    assert ratio_variance(minimal, ((0, 1), (0, 1))) == 0.0
+    Q01 = changed.adjustment.point_cofactor_full[:6, :6]
+    u = (changed.points[0] - changed.points[1]) / np.linalg.norm(changed.points[0] - changed.points[1])
+    assert np.r_[u, -u] @ Q01 @ np.r_[u, -u] > 1e-3 * np.trace(Q01)
+    # a batch: each problem as alone
+    batch = metric_bundle(network("minimal", net["cameras"][0], trial=slice(None)), net["R"], net["centers"],
+                          net["points"], options).change_datum(datum_points=subset)
+    single = metric_bundle(network("minimal", net["cameras"][0], trial=1), net["R"], net["centers"], net["points"],
+                           options).change_datum(datum_points=subset)
+    assert relative(batch.point_cov[1], single.point_cov) < 1e-7 and relative(batch.points[1], single.points) < 1e-9
+    # refused: no full covariance; datum points that are check points or on one line
+    plain = metric_bundle(minimal_network, net["R"], net["centers"], net["points"])
+    for action, words in ((plain.change_datum, r"adjust with Options\(full_point_covariance=True\)"),
+                          (lambda: minimal.change_datum(datum_points=[1, 2, 20]), "datum point 20 is not an unknown"),
+                          (lambda: minimal.change_datum(datum_points=[1, 2]), "do not fix the 7 parameters"),
+                          (lambda: minimal.change_datum(reference=reference[:3]), r"reference must have shape")):
+        with pytest.raises(InputError, match=words):
+            action()
+    with pytest.raises(InputError, match="datum point 24 is a check point"):
+        metric_bundle(network("inner-7", minimal.cameras[0], (1, 2, 3, 24)), minimal.R, minimal.centers,
+                      minimal.points)
 
 
 def test_singular_and_weak_networks_are_refused_with_one_clear_sentence():

@@ -1,11 +1,16 @@
 """Precision and reliability: Schur covariances against dense inverses, Monte Carlo, data snooping, robust loss."""
+import dataclasses
+import re
+
 import numpy as np
 import pytest
+from scipy.stats import binom
 
 from closerange.bundle import (Control, MetricNetwork, Observations, Options, data_snooping, metric_bundle,
                                residual_statistics)
 from closerange.bundle.metric import MetricModel, camera_from_vector
-from closerange.bundle.stats import CRITICAL_W, correlations
+from closerange.bundle.stats import CRITICAL_W, correlations, critical_w
+from closerange.exceptions import InputError
 from tests.bundle import metric_network
 
 FREE = ("f", "x0", "y0", "k1", "k2", "p1", "p2")
@@ -54,6 +59,8 @@ def test_schur_covariances_equal_the_dense_inverse_with_shared_self_calibrated_c
     np.testing.assert_allclose(result.cofactor, Q[:P, :P], rtol=1e-7, atol=1e-9 * np.abs(Q[:P, :P]).max())
     Qp = Q[P:, P:]
     np.testing.assert_allclose(result.adjustment.point_cofactor_full, Qp, rtol=1e-7, atol=1e-9 * np.abs(Qp).max())
+    np.testing.assert_allclose(result.adjustment.camera_point_cofactor, Q[:P, P:], rtol=1e-7,
+                               atol=1e-9 * np.abs(Q).max())
     blocks = np.stack([Qp[3 * i:3 * i + 3, 3 * i:3 * i + 3] for i in range(len(net["points"]))])
     np.testing.assert_allclose(result.adjustment.point_cofactor, blocks, rtol=1e-7, atol=1e-9 * np.abs(Qp).max())
     AQA = (A @ Q @ A.T).reshape(len(net["image"]), 2, len(net["image"]), 2)
@@ -100,67 +107,97 @@ def test_monte_carlo_predicted_precision_equals_the_empirical_scatter():
     assert 2.85 < chi2.mean() < 3.15
 
 
-def _contaminated(seed=4, gross=20.0, sigma=0.002):
-    net = metric_network(m=8, n=30, seed=seed)
-    rng = np.random.default_rng(seed + 100)
-    xy = net["xy"] + rng.normal(scale=sigma, size=net["xy"].shape)
-    bad = 57
-    dirty = xy.copy()
-    dirty[bad, 1] += gross * sigma
-    return net, xy, dirty, bad, sigma
+SIGMA, BAD, SEEDS = 0.002, 57, 200  # image noise (mm), the observation with the gross error, seeds
 
 
-def _snooping(seed, dirty_data=True):
-    net, clean, dirty, bad, sigma = _contaminated(seed=seed)
-    xy = dirty if dirty_data else clean
-    network = _network(net, xy, sigma)
-
-    def adjust(kept):
-        sub = Observations(net["image"][kept], net["point"][kept], xy[kept], sigma=sigma)
-        result = metric_bundle(MetricNetwork(sub, network.image_camera, network.cameras, free=network.free,
-                                             control=network.control), net["R"], net["centers"], net["points"])
-        return result.adjustment, kept
-
-    return adjust, len(xy), bad
+def _trials(trials, seed, gross=20.0):
+    """A convergent network (truth known) and ``trials`` noisy replays (image points and the 4 weighted control
+    points), clean and with a gross error of ``gross`` sigma in y of observation BAD."""
+    net = metric_network(m=6, n=25, seed=2)
+    rng = np.random.default_rng(seed)
+    clean = net["xy"] + rng.normal(scale=SIGMA, size=(trials,) + net["xy"].shape)
+    control = net["points"][:4] + rng.normal(scale=SIGMA, size=(trials, 4, 3))
+    dirty = clean.copy()
+    dirty[:, BAD, 1] += gross * SIGMA
+    return net, clean, dirty, control
 
 
-def test_data_snooping_flags_the_gross_error_and_no_other():
-    adjust, n, bad = _snooping(seed=5)
-    first = residual_statistics(adjust(np.arange(n))[0])
-    assert np.nanargmax(np.abs(first.w).max(axis=1)) == bad and np.abs(first.w[bad, 1]) > 15
-    assert first.flags().sum() > 1  # the gross error spreads: a single pass flags neighbours too
-    snooping = data_snooping(adjust, n)
-    assert snooping.rejected == [bad], snooping.summary()
-    assert np.nanmax(np.abs(snooping.statistics.w)) < CRITICAL_W
-    assert "1 observation(s) rejected" in snooping.summary()
-    assert data_snooping(*_snooping(seed=5, dirty_data=False)[:2]).rejected == []  # clean: nothing
-    # other draws: the gross error is always rejected first; anything else rejected is at the level of
-    # the test's false alarms (alpha_0 = 0.1 % on each of 480 coordinates: ~0.5 expected per network)
-    for seed in (4, 6, 7, 8, 9, 10, 11):
-        adjust, n, bad = _snooping(seed)
-        snooping = data_snooping(adjust, n)
-        assert snooping.rejected[0] == bad and snooping.w_rejected[0] > 10
-        assert all(w < 3.6 for w in snooping.w_rejected[1:]) and len(snooping.rejected) <= 2
+def _adjust(net, xy, control, kept=None, options=Options(method="gauss-newton", step_tolerance=1e-4)):
+    kept = np.arange(len(net["image"])) if kept is None else kept
+    obs = Observations(net["image"][kept], net["point"][kept], xy[..., kept, :], sigma=SIGMA)
+    network = MetricNetwork(obs, net["image_camera"], tuple(camera_from_vector(c) for c in net["cameras"]),
+                            free=("f", "x0", "y0", "k1"),
+                            control=Control(np.arange(4), control, mode="weighted", sigma=SIGMA))
+    return metric_bundle(network, net["R"], net["centers"], net["points"], options)
+
+
+def test_data_snooping_at_a_family_wise_significance_flags_the_gross_error_and_no_other():
+    alpha = 0.05
+    net, clean, dirty, control = _trials(SEEDS, seed=11)
+    low, high = binom.ppf(0.0005, SEEDS, alpha), binom.isf(0.0005, SEEDS, alpha)  # 99.9 % two-sided
+    # no gross error: the share of the 200 networks with any rejection is the family-wise alpha
+    stats = residual_statistics(_adjust(net, clean, control).adjustment)  # one batched call
+    n = 2 * len(net["image"])
+    assert (stats.n_tests == n).all() and n == 300
+    k, alpha_0 = critical_w(n, alpha)
+    np.testing.assert_allclose(stats.critical(alpha), k, rtol=1e-15)
+    assert abs(alpha_0 - (1 - (1 - alpha) ** (1 / n))) < 1e-15 and 3.75 < k < 3.76
+    false_alarms = int(stats.flags(alpha).any(axis=-1).sum())
+    assert low <= false_alarms <= high, false_alarms
+    # Baarda's alpha_0 = 0.1 % per coordinate: up to 1 - 0.999^300 = 26 % of the networks lose a good observation
+    baarda = int(stats.flags(critical=CRITICAL_W).any(axis=-1).sum())
+    assert high < baarda <= binom.isf(0.0005, SEEDS, 1 - 0.999**n), baarda
+    # one 20-sigma error: the largest |w| in every network, far above k; without it, false alarms at the rate alpha
+    stats = residual_statistics(_adjust(net, dirty, control).adjustment)
+    w = np.nan_to_num(np.abs(stats.w)).max(axis=-1)
+    assert (np.argmax(w, axis=-1) == BAD).all() and w[:, BAD].min() > 3 * k
+    assert (stats.flags(alpha).sum(axis=-1) > 1).mean() > 0.5  # a single pass flags its neighbours too
+    kept = np.delete(np.arange(len(net["image"])), BAD)
+    stats = residual_statistics(_adjust(net, dirty, control, kept).adjustment)
+    others = int(stats.flags(alpha).any(axis=-1).sum())
+    assert low <= others <= high, others
+    # data_snooping itself, network by network: the gross error first, then the others at the rate alpha
+    extra = 0
+    for t in range(8):
+        def adjust(kept, t=t):
+            return _adjust(net, dirty[t], control[t], kept).adjustment, kept
+
+        snooping = data_snooping(adjust, len(kept) + 1, alpha=alpha)
+        assert snooping.rejected[0] == BAD and snooping.w_rejected[0] > 3 * k
+        assert snooping.critical == critical_w(snooping.n_tests, alpha)[0] and snooping.alpha == alpha
+        assert np.nanmax(np.abs(snooping.statistics.w)) <= snooping.critical
+        extra += len(snooping.rejected) > 1
+    assert extra <= 2  # P(3 or more of 8 | 5 %) = 0.6 %
+    text = snooping.summary()
+    assert "observation(s) rejected" in text and f"observation {BAD}: |w| = " in text
+    assert re.search(r"\|w\| > 3\.75\d rejected one at a time\): \d observation\(s\) rejected\n  family-wise alpha "
+                     r"0\.05 over 29\d tested coordinates, alpha_0 0\.000172 per coordinate \(Sidak\)", text), text
+    given = data_snooping(adjust, len(kept) + 1, critical=CRITICAL_W)
+    assert given.method == "given" and abs(given.alpha_0 - 1e-3) < 2e-6 and given.rejected[0] == BAD
+    assert data_snooping(lambda kept: (_adjust(net, clean[0], control[0], kept).adjustment, kept),
+                         len(kept) + 1).rejected == []
+    with pytest.raises(InputError, match="method must be one of"):
+        critical_w(480, method="holm")
 
 
 @pytest.mark.parametrize("loss", ["huber", "cauchy"])
 def test_robust_loss_recovers_the_clean_solution_within_its_precision(loss):
-    net, clean, dirty, bad, sigma = _contaminated()
-    start = net["R"], net["centers"], net["points"]
-    reference = metric_bundle(_network(net, clean, sigma), *start)
-    plain = metric_bundle(_network(net, dirty, sigma), *start)
-    robust = metric_bundle(_network(net, dirty, sigma), *start,
-                           options=Options(method="levenberg-marquardt", loss=loss, loss_scale=2.0, step_tolerance=1e-8,
-                                           max_iterations=100))
-    assert robust.converged
-    std = np.sqrt(np.diagonal(reference.point_cov, axis1=-2, axis2=-1))
-    off_plain = np.abs(plain.points - reference.points) / std
-    off_robust = np.abs(robust.points - reference.points) / std
-    assert off_plain.max() > 1.0  # least squares is pulled away by the gross error ...
-    assert off_robust.max() < 0.5  # ... the robust loss stays within its predicted precision
-    eo_std = np.sqrt(np.diagonal(reference.cov))
-    assert (np.abs(robust.adjustment.cameras[:, :3] - reference.adjustment.cameras[:, :3]).ravel()
-            / eo_std.reshape(-1)[:48].reshape(8, 6)[:, :3].ravel()).max() < 0.5
+    net, clean, dirty, control = _trials(20, seed=21)
+    options = Options(method="levenberg-marquardt", step_tolerance=1e-8, max_iterations=100)
+    reference = _adjust(net, clean, control, options=options)  # least squares without the gross error
+    plain = _adjust(net, dirty, control, options=options)
+    robust = _adjust(net, dirty, control, options=dataclasses.replace(options, loss=loss, loss_scale=2.0))
+    assert robust.converged.all()
+    std = np.concatenate([np.sqrt(np.diagonal(reference.point_cov, axis1=-2, axis2=-1)).reshape(20, -1),
+                          np.sqrt(np.diagonal(reference.eo_cov, axis1=-2, axis2=-1))[..., :3].reshape(20, -1)], -1)
+
+    def off(result):  # in units of the predicted std of the clean solution: points and centres
+        return np.concatenate([(result.points - reference.points).reshape(20, -1),
+                               (result.centers - reference.centers).reshape(20, -1)], -1) / std
+
+    assert np.median(np.abs(off(plain)).max(axis=1)) > 0.8  # least squares is pulled away by the gross error ...
+    assert np.abs(off(robust)).max() < 1.0  # ... the robust loss stays within its predicted precision, every seed
+    assert np.sqrt(np.mean(off(robust) ** 2)) < 0.15
     weights = robust.adjustment.robust_weights / robust.adjustment.weights
-    assert weights[bad].max() < 0.2
+    assert weights[:, BAD].max() < 0.2
     assert np.median(weights) == 1.0 if loss == "huber" else np.median(weights) > 0.7  # Cauchy weighs all down

@@ -28,8 +28,10 @@ covariance) or over a chosen set of datum points (minimum trace over those),
 optionally with the camera rows as in eq. 10 (minimum norm over all unknowns,
 which mixes units). :func:`s_transformation` carries a solution or a
 covariance matrix from one datum to another (Baarda's S-transformation);
-:func:`change_datum` applies it to a metric network's points and their
-cofactor matrix exactly (the fitting similarity applied, not linearised).
+:func:`similarity_change` applies it to a metric network, images and points
+and their joint cofactor matrix, with the fitting similarity applied exactly
+(not linearised): :func:`change_datum` for the points alone,
+:meth:`closerange.bundle.metric.MetricResult.change_datum` for a result.
 """
 from __future__ import annotations
 
@@ -39,10 +41,10 @@ from typing import Callable
 import numpy as np
 
 from ..exceptions import InputError
-from ._so3 import exp_so3
+from ..orient.absolute import similarity_start
 
 __all__ = ["Datum", "projective", "similarity", "projective_vectors", "similarity_vectors", "s_transformation",
-           "change_datum"]
+           "change_datum", "similarity_change", "datum_mask"]
 
 
 @dataclass(frozen=True)
@@ -261,43 +263,43 @@ def s_transformation(G, datum):
     [-1.0, 1.0]
     """
     G = np.asarray(G, dtype=float)
-    W = np.asarray(datum, dtype=float)
+    K = _datum_part(G, np.asarray(datum, dtype=float), "s_transformation: the datum unknowns do not fix all datum "
+                    "parameters")
+    return np.eye(G.shape[-2]) - G @ K
+
+
+def _datum_part(G, W, message):
+    """``K = (G^T W G)^-1 G^T W`` (..., d, u): the datum parameters of an increment (``S = I - G K``)."""
     GW = np.swapaxes(G, -1, -2) * W[..., None, :]
     M = GW @ G
     if np.any(np.linalg.matrix_rank(M) < G.shape[-1]):
-        raise InputError("s_transformation: the datum unknowns do not fix all datum parameters")
-    return np.eye(G.shape[-2]) - G @ np.linalg.solve(M, GW)
+        raise InputError(message)
+    return np.linalg.solve(M, GW)
 
 
-def change_datum(points, cofactor, reference, datum_points=None, max_iterations=20):
+def change_datum(points, cofactor, reference, datum_points=None):
     """Carry a metric network's points and their cofactor matrix into another datum (S-transformation).
 
-    The new datum is the inner-constraint datum of a 7-parameter similarity
-    over the ``datum_points`` with respect to ``reference``: the points are
-    moved by the similarity that fits them, over the datum points, to the
-    reference in the least squares sense (``G^T W (X_new - reference) = 0``,
-    solved exactly by iterating the linearised fit and applying the
-    similarity exactly), and the cofactor matrix is ``S M Q M^T S^T`` with
-    ``M`` the similarity's linear part and ``S`` Baarda's S-matrix
-    (:func:`s_transformation`) at the new points. The shape (and so every
-    datum-invariant quantity) is unchanged.
+    The points alone (no cameras) through :func:`similarity_change`: the new
+    datum is the inner-constraint datum of a 7-parameter similarity over the
+    ``datum_points`` with respect to ``reference``. For the cameras too, see
+    :meth:`closerange.bundle.metric.MetricResult.change_datum`.
 
     Parameters
     ----------
-    points : array_like, shape (n, 3)
+    points : array_like, shape (..., n, 3)
         A solution in any datum (e.g. minimal constraints).
-    cofactor : array_like, shape (3 n, 3 n)
+    cofactor : array_like, shape (..., 3 n, 3 n)
         Its cofactor (or covariance) matrix (``Options(full_point_covariance=True)``).
-    reference : array_like, shape (n, 3)
+    reference : array_like, shape (..., n, 3)
         The coordinates the new datum refers to (e.g. the approximations).
     datum_points : sequence of int, optional
         The points of the new datum (default all).
-    max_iterations : int
 
     Returns
     -------
-    points : ndarray, shape (n, 3)
-    cofactor : ndarray, shape (3 n, 3 n)
+    points : ndarray, shape (..., n, 3)
+    cofactor : ndarray, shape (..., 3 n, 3 n)
 
     Raises
     ------
@@ -306,48 +308,158 @@ def change_datum(points, cofactor, reference, datum_points=None, max_iterations=
 
     Examples
     --------
-    A triangle moved by 1 in X comes back onto its reference:
+    A tetrahedron moved by 1 in X comes back onto its reference:
 
     >>> X = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
     >>> moved, Q = change_datum(X + [1.0, 0, 0], np.eye(12), X)
     >>> bool(np.allclose(moved, X, atol=1e-12)), Q.shape
     (True, (12, 12))
     """
-    X = np.array(points, dtype=float)
+    X = np.asarray(points, dtype=float)
+    n = X.shape[-2] if X.ndim >= 2 else 0
+    Q = np.asarray(cofactor, dtype=float)
+    if X.ndim < 2 or X.shape[-1] != 3 or Q.shape[-2:] != (3 * n, 3 * n):
+        raise InputError(f"change_datum needs points (..., n, 3) and their cofactor (..., 3 n, 3 n), got {X.shape} "
+                         f"and {Q.shape}")
+    _, moved, _, Q_new = similarity_change(X, reference, Q, datum=datum_mask(n, datum_points))
+    return moved, Q_new
+
+
+def datum_mask(n, datum_points, active=None):
+    """(n,) bool of the datum points (default: the ``active`` ones, all without it), checked."""
+    active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+    if datum_points is None:
+        return active.copy()
+    index = np.asarray(_points(datum_points))
+    if index.min() < 0 or index.max() >= n:
+        raise InputError(f"datum point {int(index[(index < 0) | (index >= n)][0])} is not one of the {n} points")
+    if not active[index].all():
+        raise InputError(f"datum point {int(index[~active[index]][0])} is not an unknown of the adjustment (a check "
+                         "point); datum points must take part in it")
+    mask = np.zeros(n, dtype=bool)
+    mask[index] = True
+    return mask
+
+
+def similarity_change(points, reference, cofactor, datum=None, centers=None, active=None, invariant=0):
+    """S-transformation of a metric network, cameras and points, into the inner datum of a similarity.
+
+    The new datum is the inner-constraint datum of a 7-parameter similarity
+    over the datum points with respect to ``reference``: the network is moved
+    by the similarity ``new = t + s Rot old`` that fits the datum points onto
+    the reference in the least squares sense, exactly (Horn/Umeyama,
+    :func:`closerange.orient.absolute.similarity_start`), so that ``G^T W
+    (X_new - reference) = 0``; images follow it (centres likewise, ``R <-
+    Rot R``). The cofactor matrix becomes ``S M Q M^T S^T``: ``M`` the
+    similarity's linear part on the increments (centres and points ``s Rot``;
+    rotation increments ``theta`` ``Rot``, since ``R <- exp([theta]x) R`` is
+    an object-frame increment; the invariant rows, the interior orientation,
+    unchanged) and ``S`` Baarda's S-matrix (:func:`s_transformation`) at the
+    new network, ``G`` with the rows of the images and points
+    (:func:`similarity_vectors`) and ``W`` selecting the datum points'
+    coordinates. To first order in the misfit to the reference (exact when
+    the reference is the network itself). The shape, and every
+    datum-invariant quantity, is unchanged.
+
+    Parameters
+    ----------
+    points : array_like, shape (..., n, 3)
+    reference : array_like, shape (..., n, 3)
+    cofactor : array_like, shape (..., u, u)
+        Of the unknowns in the order: ``(dXs, dYs, dZs, theta)`` of each of
+        the m images, ``invariant`` rows unchanged by a similarity, the 3 n
+        point coordinates; ``u = 6 m + invariant + 3 n``.
+    datum : array_like of bool, shape (n,), optional
+        The datum points (default: the active ones).
+    centers : array_like, shape (..., m, 3), optional
+        Perspective centres (default none: the points alone).
+    active : array_like of bool, shape (n,), optional
+        The points that are unknowns (default all); the others (check points)
+        are moved but have no rows of ``G``.
+    invariant : int
+
+    Returns
+    -------
+    similarity : tuple
+        ``(scale (...), Rot (..., 3, 3), translation (..., 3))``.
+    points : ndarray, shape (..., n, 3)
+    centers : ndarray, shape (..., m, 3)
+    cofactor : ndarray, shape (..., u, u)
+
+    Raises
+    ------
+    InputError
+        Wrong shapes, or datum points that do not fix a similarity (fewer
+        than 3, or on one line).
+
+    References
+    ----------
+    W. Baarda (1973), S-transformations and criterion matrices. B. K. P. Horn
+    et al. (1988). Okamoto, eqs. 8-12.
+
+    Examples
+    --------
+    An image and four points scaled by 2: back onto the reference, the image
+    with them; its rotation increments are not scaled:
+
+    >>> X = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+    >>> (s, Rot, t), moved, C, Q = similarity_change(2 * X, X, np.eye(18), centers=[[0.0, 0, 20]])
+    >>> round(float(s), 12), (C.round(12) + 0.0).tolist(), bool(np.allclose(moved, X))
+    (0.5, [[0.0, 0.0, 10.0]], True)
+    """
+    X = np.asarray(points, dtype=float)
     ref = np.asarray(reference, dtype=float)
     Q = np.asarray(cofactor, dtype=float)
-    n = len(X)
-    if X.shape != (n, 3) or ref.shape != (n, 3) or Q.shape != (3 * n, 3 * n):
-        raise InputError(f"change_datum needs points (n, 3), cofactor (3 n, 3 n) and reference (n, 3), got "
-                         f"{X.shape}, {Q.shape}, {ref.shape}")
-    W = np.zeros((n, 3))
-    W[slice(None) if datum_points is None else list(_points(datum_points))] = 1.0
-    W = W.reshape(-1)
-    M = np.eye(3)
-    for _ in range(max_iterations):
-        centroid, scale = _frame(X[W.reshape(n, 3)[:, 0] > 0], True)
-        G = _similarity_columns(X, centroid, scale)
-        GW = G.T * W
-        normal = GW @ G
-        if np.linalg.matrix_rank(normal) < 7:
-            raise InputError("change_datum: the datum points do not fix the 7 parameters of a similarity")
-        p = np.linalg.solve(normal, GW @ (ref - X).reshape(-1))
-        rotation = exp_so3(scale * p[3:6]) * (1.0 + scale * p[6])
-        X = centroid + p[:3] + (X - centroid) @ rotation.T
-        M = rotation @ M
-        if np.abs(p).max() <= 1e-15 * max(1.0, np.abs(X).max()):
-            break
-    centroid, scale = _frame(X[W.reshape(n, 3)[:, 0] > 0], True)
-    S = s_transformation(_similarity_columns(X, centroid, scale), W)
-    big = np.kron(np.eye(n), M)
-    return X, S @ big @ Q @ big.T @ S.T
+    C = np.zeros(X.shape[:-2] + (0, 3)) if centers is None else np.asarray(centers, dtype=float)
+    n, m = X.shape[-2], C.shape[-2]
+    active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+    datum = active if datum is None else np.asarray(datum, dtype=bool)
+    u = 6 * m + invariant + 3 * n
+    if ref.shape[-2:] != (n, 3) or C.shape[-1] != 3 or Q.shape[-2:] != (u, u) or datum.shape != (n,) or \
+            active.shape != (n,):
+        raise InputError(f"similarity_change needs points and reference (..., {n}, 3), centers (..., m, 3), cofactor "
+                         f"(..., 6 m + {invariant} + {3 * n}, ...) and datum, active ({n},), got {ref.shape}, "
+                         f"{C.shape}, {Q.shape}, {datum.shape}, {active.shape}")
+    try:
+        batch = np.broadcast_shapes(X.shape[:-2], ref.shape[:-2], C.shape[:-2], Q.shape[:-2])
+    except ValueError:
+        raise InputError("similarity_change: the batch shapes of points, reference, centers and cofactor do not "
+                         "broadcast") from None
+    X, ref = np.broadcast_to(X, batch + (n, 3)), np.broadcast_to(ref, batch + (n, 3))
+    C, Q = np.broadcast_to(C, batch + (m, 3)), np.broadcast_to(Q, batch + (u, u))
+    datum = datum & active
+    W = np.concatenate([np.zeros(6 * m + invariant), np.repeat(datum, 3).astype(float)])
+    message = ("the datum points do not fix the 7 parameters of a similarity: give at least 3 points that are not "
+               "on one line")
+    _datum_part(_network_vectors(C, X, invariant, active), W, message)
+    scale, Rot, t = similarity_start(X, ref, datum.astype(float))
+
+    def move(Y):
+        return t[..., None, :] + scale[..., None, None] * Y @ np.swapaxes(Rot, -1, -2)
+
+    X, C = move(X), move(C)
+    MQ = _similarity_rows(Q, scale, Rot, m, invariant)
+    MQM = np.swapaxes(_similarity_rows(np.swapaxes(MQ, -1, -2), scale, Rot, m, invariant), -1, -2)
+    G = _network_vectors(C, X, invariant, active)
+    K = _datum_part(G, W, message)
+    SQ = MQM - G @ (K @ MQM)
+    return (scale, Rot, t), X, C, SQ - (SQ @ np.swapaxes(K, -1, -2)) @ np.swapaxes(G, -1, -2)
 
 
-def _similarity_columns(X, centroid, scale):
-    d = (X - centroid) * scale
-    G = np.zeros(X.shape[:-1] + (3, 7))
-    G[..., :, :3] = np.eye(3)
-    for a, e in enumerate(np.eye(3)):
-        G[..., :, 3 + a] = np.cross(e, d)
-    G[..., :, 6] = d
-    return G.reshape(-1, 7)
+def _network_vectors(centers, points, invariant, active):
+    """G (..., 6 m + invariant + 3 n, 7) of the images, the invariant rows (zero) and the active points."""
+    G_c, G_p = similarity_vectors(centers, points)
+    batch = points.shape[:-2]
+    return np.concatenate([G_c.reshape(batch + (-1, 7)), np.zeros(batch + (invariant, 7)),
+                           (G_p * active[:, None, None]).reshape(batch + (-1, 7))], axis=-2)
+
+
+def _similarity_rows(Y, scale, Rot, m, invariant):
+    """``M Y`` (..., u, k) for the similarity's linear part ``M`` on the increments (:func:`similarity_change`)."""
+    batch, k = Y.shape[:-2], Y.shape[-1]
+    images = Rot[..., None, None, :, :] @ Y[..., :6 * m, :].reshape(batch + (m, 2, 3, k))
+    images = images * np.stack([scale, np.ones_like(scale)], axis=-1)[..., None, :, None, None]
+    points = scale[..., None, None, None] * (Rot[..., None, :, :] @ Y[..., 6 * m + invariant:, :].reshape(
+        batch + (-1, 3, k)))
+    return np.concatenate([images.reshape(batch + (6 * m, k)), Y[..., 6 * m:6 * m + invariant, :],
+                           points.reshape(batch + (-1, k))], axis=-2)

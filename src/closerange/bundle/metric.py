@@ -44,6 +44,11 @@ and the result (:class:`MetricResult`) are kept apart. The datum is one of
 * ``"inner-15"``: the projective datum of DLT networks, refused here (it is
   :func:`closerange.bundle.general.general_bundle`'s).
 
+A result carries its precision into another datum by
+:meth:`MetricResult.change_datum` (Baarda's S-transformation of the images,
+points and their whole cofactor matrix; solve with
+``Options(full_point_covariance=True)``).
+
 References: Lu Jue, eqs. 1 and 5 (collinearity and its derivatives); D. C.
 Brown (1971), Close-range camera calibration; C. S. Fraser (1997), Digital
 camera self-calibration; B. Triggs et al. (2000), Bundle adjustment - a
@@ -52,6 +57,7 @@ modern synthesis.
 from __future__ import annotations
 
 import enum
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -386,7 +392,7 @@ class MetricResult:
     cameras : (..., c, 10)
         Interior orientations (:data:`CAMERA_PARAMETERS`); :meth:`camera` gives one as a Camera.
     points : (..., n, 3)
-        Object points (check points: NaN, see ``check_points``).
+        Object points (check points: as intersected, ``check_points``).
     parameter_names : tuple
         The outer unknowns: ``(Xs, Ys, Zs, theta_X, theta_Y, theta_Z)`` per image, then the
         free camera parameters.
@@ -445,6 +451,115 @@ class MetricResult:
         s = np.sqrt(np.diagonal(self.cov, axis1=-2, axis2=-1))
         with np.errstate(invalid="ignore", divide="ignore"):
             return self.cov / (s[..., :, None] * s[..., None, :])
+
+    def change_datum(self, reference=None, datum_points=None):
+        """This result in another datum: the inner constraints of a similarity over ``datum_points`` (S-transformation).
+
+        The new datum is the inner-constraint datum of a 7-parameter similarity
+        over ``datum_points`` with respect to ``reference``
+        (:func:`closerange.bundle.datum.similarity_change`, which also
+        :func:`closerange.bundle.datum.change_datum` uses for points alone):
+        the images and points are moved by the similarity that fits the datum
+        points onto the reference (exactly, not linearised), and the whole
+        cofactor matrix of the outer unknowns and the points becomes ``S M Q
+        M^T S^T`` (``M``: centres and points ``s Rot``, rotation increments
+        ``Rot``, interior orientation unchanged). With the default reference,
+        the result's own points, nothing moves and only the precision
+        changes: the cofactors become those of the inner datum (least trace of
+        the datum points' covariance), e.g. from minimal constraints.
+
+        Transformed: ``R``, ``centers``, ``points``, ``check_points``,
+        ``cov``/``cofactor``, ``eo_cov``, ``point_cov`` and the adjustment's
+        state, points and cofactors (``camera_cofactor``, ``point_cofactor``,
+        ``point_cofactor_full``, ``camera_point_cofactor``). Unchanged, because
+        a change of datum does not change them: the interior orientation and
+        ``camera_cov`` (a similarity does not act on it), ``sigma0``,
+        redundancy, residuals and the cofactors of the adjusted observations
+        (``computed_cofactor``, redundancy numbers, w-tests). Nothing is
+        adjusted again; ``check_differences`` are kept as computed in the
+        adjustment's datum, against the given coordinates (in the new datum
+        they would measure the change of datum, not the check points). With an
+        over-determined control datum (weighted or more than 7 fixed
+        coordinates) the new solution is the S-transformed estimate, not an
+        adjustment: its control residuals are those of the original.
+
+        Parameters
+        ----------
+        reference : array_like, shape (..., n, 3), optional
+            The coordinates the new datum refers to (default ``points``).
+        datum_points : sequence of int, optional
+            The points of the new datum (default all but the check points).
+
+        Returns
+        -------
+        MetricResult
+
+        Raises
+        ------
+        InputError
+            A result without the full cofactor matrix (adjust with
+            ``Options(full_point_covariance=True)``), a wrong reference shape,
+            datum points that are check points or do not fix a similarity.
+
+        References
+        ----------
+        W. Baarda (1973), S-transformations and criterion matrices.
+
+        Examples
+        --------
+        Minimal constraints (7 fixed coordinates) carried into the inner
+        datum: the fixed points get a covariance, the trace gets smaller.
+
+        >>> from closerange.rotation import from_angles
+        >>> rng = np.random.default_rng(0)
+        >>> XYZ = rng.uniform(-5, 5, (12, 3))
+        >>> R = from_angles(*np.radians([[0, 0, 0], [30, 0, 90], [0, -30, 180], [-30, 0, 270]]).T)
+        >>> centers = np.array([[0, 0, 30.0], [15, 0, 26], [0, 15, 26], [-15, 0, 26]])
+        >>> xy = Camera(50.0).project(R, centers, XYZ) + rng.normal(scale=0.002, size=(4, 12, 2))
+        >>> obs = Observations(np.repeat(np.arange(4), 12), np.tile(np.arange(12), 4), xy.reshape(-1, 2), 0.002)
+        >>> axes = [[1, 1, 1], [1, 1, 1], [0, 0, 1]]
+        >>> network = MetricNetwork(obs, (0,) * 4, (Camera(50.0),), control=Control([0, 1, 2], XYZ[:3], axes=axes),
+        ...                         datum="minimal")
+        >>> minimal = metric_bundle(network, R, centers, XYZ, {"full_point_covariance": True})
+        >>> inner = minimal.change_datum()
+        >>> float(np.abs(inner.points - minimal.points).max()) < 1e-12, bool(inner.point_cov[0].trace() > 0)
+        (True, True)
+        >>> bool(np.trace(inner.point_cov, axis1=-2, axis2=-1).sum() < np.trace(minimal.point_cov, axis1=-2,
+        ...                                                                     axis2=-1).sum())
+        True
+        """
+        adj = self.adjustment
+        if adj.point_cofactor_full is None or adj.camera_point_cofactor is None:
+            raise InputError("change_datum needs the whole cofactor matrix of cameras and points, which this result "
+                             "does not have: adjust with Options(full_point_covariance=True)")
+        n, m = self.points.shape[-2], self.R.shape[-3]
+        active = np.ones(n, dtype=bool)
+        active[self.check_ids] = False
+        datum = datum_module.datum_mask(n, datum_points, active)
+        reference = self.points if reference is None else np.asarray(reference, dtype=float)
+        if reference.ndim < 2 or reference.shape[-2:] != (n, 3):
+            raise InputError(f"reference must have shape (..., {n}, 3), got {reference.shape}")
+        Q_cc, Q_cp = adj.camera_cofactor, adj.camera_point_cofactor
+        P = Q_cc.shape[-1]
+        joint = np.concatenate([np.concatenate([Q_cc, Q_cp], axis=-1),
+                                np.concatenate([np.swapaxes(Q_cp, -1, -2), adj.point_cofactor_full], axis=-1)],
+                               axis=-2)
+        (scale, Rot, t), points, centers, Q = datum_module.similarity_change(
+            self.points, reference, joint, datum, self.centers, active, P - 6 * m)
+        R = Rot[..., None, :, :] @ self.R
+        index = 3 * np.arange(n)[:, None] + np.arange(3)
+        point_Q = Q[..., P + index[:, :, None], P + index[:, None, :]]
+        images = np.concatenate([centers, R.reshape(R.shape[:-2] + (9,))], axis=-1)
+        name = datum_module.similarity(points=datum_points).name
+        adjustment = dataclasses.replace(
+            adj, cameras=images, state=(images,) + tuple(adj.state[1:]),
+            points=t[..., None, :] + scale[..., None, None] * adj.points @ np.swapaxes(Rot, -1, -2),
+            camera_cofactor=Q[..., :P, :P], point_cofactor=point_Q, point_cofactor_full=Q[..., P:, P:],
+            camera_point_cofactor=Q[..., :P, P:], datum=f"{name}, S-transformed from {adj.datum}")
+        cov, eo, camera_cov, point_cov = _covariances(Q[..., :P, :P], point_Q, self.sigma0, self.free, self.check_ids)
+        return dataclasses.replace(self, R=R, centers=centers, points=points, cov=cov, cofactor=Q[..., :P, :P],
+                                   eo_cov=eo, camera_cov=camera_cov, point_cov=point_cov,
+                                   check_points=points[..., self.check_ids, :], adjustment=adjustment)
 
     @property
     def check_rmse(self):
@@ -512,8 +627,10 @@ def metric_bundle(network, R, centers, points, options=None):
     DegenerateGeometryError
         A point behind an image at the approximations (naming both).
     DatumDefectError
-        Normal equations that stay singular: the message says how many
-        parameters are not determined.
+        Normal equations that stay singular: the message gives the rank
+        defect and names the parameters of its null space in plain words
+        (no datum: a similarity of the whole network; an image's
+        orientation; e.g. ``f[0] together with Zs[0..5]``).
 
     References
     ----------
@@ -580,9 +697,7 @@ def metric_bundle(network, R, centers, points, options=None):
     model = MetricModel(network.image_camera, free, image_index, flat(used.xy, (len(image_index), 2)))
     flat_points = flat(points, (n, 3))
     _check_in_front(model, state, flat_points, used, network.control, batch)
-    datum = None
-    if network.datum is DatumType.INNER_7:
-        datum = datum_module.similarity(points=network.datum_points)
+    datum = None if network.datum is not DatumType.INNER_7 else _inner_datum(network.datum_points, n, check_ids)
     adjustment = solve_blocks(model, state, flat_points.reshape(batch + (n, 3)), used,
                               control=network.control, datum=datum, options=options, batch_shapes=[batch],
                               inactive=check_ids)
@@ -590,6 +705,19 @@ def metric_bundle(network, R, centers, points, options=None):
         adjustment.datum = {DatumType.CONTROL: "control points", DatumType.MINIMAL: "minimal constraints "
                             "(7 fixed coordinates)"}[network.datum]
     return _result(network, model, adjustment, check_ids, check_XYZ, np.flatnonzero(keep), obs, batch)
+
+
+def _inner_datum(datum_points, n, check_ids):
+    """The inner constraints over the datum points (default: every point that takes part, the check points held
+    out: they are not unknowns)."""
+    if datum_points is None:
+        return dataclasses.replace(datum_module.similarity(points=np.setdiff1d(np.arange(n), check_ids)),
+                                   name=datum_module.similarity().name)
+    check = np.intersect1d(datum_module.datum_mask(n, datum_points).nonzero()[0], check_ids)
+    if len(check):
+        raise InputError(f"datum point {int(check[0])} is a check point; datum points must take part in the "
+                         "adjustment")
+    return datum_module.similarity(points=datum_points)
 
 
 def _array(value, name, tail, what):
@@ -639,36 +767,43 @@ def _result(network, model, adjustment, check_ids, check_XYZ, kept, obs, batch):
     m, c = model.m, model.n_cameras
     images = np.reshape(adjustment.state[0], (B, m, 12))
     cameras = np.reshape(adjustment.state[1], (B, c, 10))
-    Q = np.reshape(adjustment.camera_cofactor, (B,) + adjustment.camera_cofactor.shape[-2:])
-    sigma0 = np.reshape(adjustment.sigma0, (B,))
-    cov = sigma0[:, None, None] ** 2 * Q
-    eo = np.stack([cov[:, 6 * j:6 * j + 6, 6 * j:6 * j + 6] for j in range(m)], axis=1) if m else np.zeros((B, 0, 6, 6))
-    camera_cov = np.zeros((B, c, 10, 10))
-    free = model.free
-    for j in range(c):  # a loop over cameras (a handful), not over observations
-        cols = model.camera_column[j][free[j]]
-        params = np.flatnonzero(free[j])
-        camera_cov[:, j, params[:, None], params[None, :]] = cov[:, cols[:, None], cols[None, :]]
     R = images[..., 3:].reshape(B, m, 3, 3)
     centers = images[..., :3]
     points = np.reshape(adjustment.points, (B, -1, 3)).copy()
     check_points = _intersect_checks(obs, check_ids, R, centers, cameras, model.image_camera, B)
     points[:, check_ids] = check_points
     differences = check_points - check_XYZ
-    point_cov = np.reshape(adjustment.point_cov, (B, -1, 3, 3)).copy()
-    point_cov[:, check_ids] = np.nan
+    cov, eo, camera_cov, point_cov = _covariances(adjustment.camera_cofactor, adjustment.point_cofactor,
+                                                  adjustment.sigma0, model.free, check_ids)
 
     def shape(a):
         return np.reshape(a, batch + np.shape(a)[1:])
 
     return MetricResult(
         R=shape(R), centers=shape(centers), cameras=shape(cameras), points=shape(points),
-        parameter_names=model.names, cov=shape(cov), cofactor=shape(Q), eo_cov=shape(eo),
-        camera_cov=shape(camera_cov), point_cov=shape(point_cov), sigma0=adjustment.sigma0,
+        parameter_names=model.names, cov=cov, cofactor=adjustment.camera_cofactor, eo_cov=eo,
+        camera_cov=camera_cov, point_cov=point_cov, sigma0=adjustment.sigma0,
         redundancy=adjustment.redundancy, residuals=adjustment.residuals, check_ids=check_ids,
         check_points=shape(check_points), check_differences=shape(differences), observation_index=kept,
-        free=free, converged=adjustment.converged, iterations=adjustment.iterations,
+        free=model.free, converged=adjustment.converged, iterations=adjustment.iterations,
         termination=adjustment.termination, adjustment=adjustment)
+
+
+def _covariances(cofactor, point_cofactor, sigma0, free, check_ids):
+    """``cov`` (..., P, P), ``eo_cov`` (..., m, 6, 6), ``camera_cov`` (..., c, 10, 10) (zero for fixed
+    parameters) and ``point_cov`` (..., n, 3, 3) (NaN for check points), a posteriori, from the cofactors."""
+    variance = np.asarray(sigma0, dtype=float)[..., None, None] ** 2
+    cov = variance * cofactor
+    P, n_free = cov.shape[-1], int(free.sum())
+    eo = 6 * np.arange((P - n_free) // 6)[:, None] + np.arange(6)
+    column = np.full(free.shape, P)
+    column[free] = P - n_free + np.arange(n_free)
+    padded = np.zeros(cov.shape[:-2] + (P + 1, P + 1))
+    padded[..., :P, :P] = cov
+    point_cov = variance[..., None] * point_cofactor
+    point_cov[..., check_ids, :, :] = np.nan
+    return (cov, cov[..., eo[:, :, None], eo[:, None, :]], padded[..., column[:, :, None], column[:, None, :]],
+            point_cov)
 
 
 def _intersect_checks(obs, check_ids, R, centers, cameras, image_camera, B):

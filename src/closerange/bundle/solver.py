@@ -379,6 +379,12 @@ class BundleResult:
         Q of each point (zero for fixed coordinates).
     point_cofactor_full : (..., 3 n, 3 n) or None
         With ``Options(full_point_covariance=True)``.
+    camera_point_cofactor : (..., P, 3 n) or None
+        The cross cofactor of the outer unknowns and the points (zero for
+        fixed coordinates), with ``Options(full_point_covariance=True)``:
+        with ``camera_cofactor`` and ``point_cofactor_full`` the whole
+        cofactor matrix, for S-transformations of cameras and points
+        (:meth:`closerange.bundle.metric.MetricResult.change_datum`).
     computed_cofactor : (..., k, 2, 2) or None
         ``A Q A^T`` of every image point (the adjusted observations), for
         redundancy numbers and data snooping.
@@ -422,6 +428,7 @@ class BundleResult:
     camera_cofactor: np.ndarray
     point_cofactor: np.ndarray
     point_cofactor_full: np.ndarray | None
+    camera_point_cofactor: np.ndarray | None
     computed_cofactor: np.ndarray | None
     residuals: np.ndarray
     weights: np.ndarray
@@ -1199,7 +1206,7 @@ class _Network:
     def result(self, model, state, X, system, converged, stopped, iterations, last, history, reasons, elapsed):
         B, P = self.B, self.P
         options = self.options
-        computed = full = None
+        computed = full = cross_full = None
         if options.covariance:
             Q, D_inv, T, H, with_fictitious, cov_system = self.covariance_system(model, state, X)
             Q_cc = Q[:, :P, :P]
@@ -1207,7 +1214,7 @@ class _Network:
             point_Q = np.where(self.free[None, :, :, None] & self.free[None, :, None, :], point_Q, 0.0)
             computed = _computed_cofactors(self, cov_system, Q, point_Q, cross)
             if options.full_point_covariance:
-                full = _full_point_cofactor(self, Q, D_inv, T, H)
+                full, cross_full = _full_point_cofactor(self, Q, D_inv, T, H)
         else:
             with_fictitious = False
             Q_cc = np.full((B, P, P), np.nan)
@@ -1245,12 +1252,13 @@ class _Network:
             control_w = shape(self.control_weight, (len(self.weighted_index), 3))
         k = len(self.cam)
         return BundleResult(
-            title=f"Bundle adjustment: {model.title}", camera_names=tuple(getattr(model, "camera_names",
-                                                                                 model.names)),
+            title=f"Bundle adjustment: {model.title}",
+            camera_names=tuple(getattr(model, "camera_names", model.names)),
             cameras=shape(state[0], state[0].shape[1:]), state=tuple(shape(a, a.shape[1:]) for a in state),
             points=shape(X, X.shape[1:]),
             camera_cofactor=shape(Q_cc, (P, P)), point_cofactor=shape(point_Q, (self.n, 3, 3)),
             point_cofactor_full=None if full is None else shape(full, full.shape[1:]),
+            camera_point_cofactor=None if cross_full is None else shape(cross_full, cross_full.shape[1:]),
             computed_cofactor=None if computed is None else shape(computed, (k, 2, 2)),
             residuals=shape(v, v.shape[1:]), weights=shape(self.weights, self.weights.shape[1:]),
             robust_weights=shape(system.w, (k, 2)), control_residuals=control_v, control_weights=control_w,
@@ -1541,21 +1549,99 @@ def _inverse_reduced(S, net):
 
 
 def _raise_defect(M, net):
-    """Say how many datum parameters are missing (numerical rank of the reduced system)."""
+    """Say which parameters are not determined: the null space of the (equilibrated) reduced system, when it is
+    small enough to decompose, in plain words (:func:`_defect_words`); else only that it is singular."""
     finite = np.isfinite(M).all(axis=(1, 2))
     b = int(np.argmin(finite))
     where = lsq.in_problem(b, net.batch) if len(M) > 1 else ""
-    what = "singular normal equations"
-    if finite[b] and M.shape[-1] <= 3000:
-        sv = np.linalg.svd(M, compute_uv=False)
-        b = int(np.argmin(sv[:, -1] / sv[:, 0]))
-        defect = int(np.sum(sv[b] <= 1e-9 * sv[b, 0]))
+    what, words = "singular normal equations", ("datum parameters not fixed (give control points, inner "
+                                                "constraints from closerange.bundle.datum or fictitious "
+                                                "observations) or a geometry that cannot determine the unknowns")
+    if finite[b] and M.shape[-1] <= _DEFECT_LIMIT:
+        size = np.abs(np.linalg.eigvalsh(M)) if len(M) > 1 else None  # symmetric (bordered: indefinite)
+        b = 0 if size is None else int(np.argmin(size.min(axis=1) / size.max(axis=1)))
+        values, vectors = np.linalg.eigh(M[b])
+        order = np.argsort(np.abs(values))
+        defect = int(np.sum(np.abs(values) <= 1e-9 * np.abs(values).max()))
         where = lsq.in_problem(b, net.batch) if len(M) > 1 else ""
         what = f"a rank defect of {defect}" if defect > 0 else "nearly singular normal equations"
-    raise DatumDefectError(
-        f"bundle ({net.model.title}): the reduced normal equations show {what}{where}: datum parameters not "
-        "fixed (give control points, inner constraints from closerange.bundle.datum or fictitious observations) "
-        "or a geometry that cannot determine the unknowns (e.g. coplanar points for DLT cameras)")
+        words = _defect_words(vectors[:net.P, order[:max(defect, 1)]], defect, net.model)
+    raise DatumDefectError(f"bundle ({net.model.title}): the reduced normal equations show {what}{where}: {words}")
+
+
+_DEFECT_LIMIT = 3000  # unknowns of the reduced system up to which a defect is decomposed to name its parameters
+_NAMED = 8  # parameter groups named at most
+
+
+def _defect_words(null, defect, model):
+    """Plain words for the outer unknowns spanning ``null`` (P, d), the null space (equilibrated: in units of
+    each parameter's precision) of the reduced system: the whole network (no datum), some images'
+    orientations, or interior orientation entangled with exterior orientation."""
+    names = model.names
+    share = np.sqrt(np.sum(null**2, axis=1))
+    if not share.max(initial=0.0) > 1e-6:  # only the multipliers: constraints that are not independent
+        return "the datum constraints are not independent (datum points on one line?)"
+    involved = share > 1e-3 * share.max()
+    image_columns = np.asarray(model.image_columns)
+    m, per_image = image_columns.shape
+    of_images = np.zeros(len(names), dtype=bool)
+    of_images[image_columns.ravel()] = True
+    moving = np.flatnonzero(involved[image_columns].any(axis=1))
+    shared, exterior = np.flatnonzero(involved & ~of_images), np.flatnonzero(involved & of_images)
+    state = "not determined" if defect else "nearly undetermined"
+    if len(shared):
+        bases = {_name_parts(names[i])[0] for i in exterior}
+        if "f" in {_name_parts(names[i])[0] for i in shared} and bases and bases <= {"Xs", "Ys", "Zs"}:
+            why = "f and the distances cannot be separated (e.g. a flat object seen by parallel images)"
+        else:
+            why = "the interior orientation cannot be separated from the images' orientations"
+        what = _compact(names, shared) + (f" together with {_compact(names, exterior)}" if len(exterior) else "")
+        return f"{what} {'is' if len(exterior) else 'are'} {state}: {why}; fix them or add convergent, rolled images"
+    if m > 1 and len(moving) == m:
+        natural, kind = (15, "projective transformation") if per_image == 11 else (7, "similarity")
+        motions = np.linalg.matrix_rank(null, tol=1e-3) if defect else 0  # not counting redundant constraints
+        if motions == natural:
+            return (f"the {natural} parameters of a {kind} of the whole network are {state} (all {m} images move): "
+                    "no datum; give control points, inner constraints (closerange.bundle.datum) or fictitious "
+                    "observations")
+        count = f"{max(motions, 1)} parameter{'s' if motions > 1 else ''}"
+        return (f"{count} of a motion of the whole network {'are' if motions > 1 else 'is'} {state} (all {m} images "
+                "move): the datum is incomplete (e.g. control or datum points on one line); give control or datum "
+                f"points that fix the {natural} parameters of a {kind}")
+    parts = [f"image {j}'s orientation ({_compact(names, exterior[np.isin(exterior, image_columns[j])])})"
+             for j in moving[:4]]
+    more = f" and {len(moving) - 4} more images" if len(moving) > 4 else ""
+    return (f"{' and '.join(parts)}{more} {'is' if len(moving) == 1 else 'are'} {state}; give "
+            f"{'this image' if len(moving) == 1 else 'these images'} more points, spread over the image and not on "
+            "one line")
+
+
+def _name_parts(name):
+    """``"Zs[3]"`` -> ``("Zs", 3)``; a name without an index -> ``(name, None)``."""
+    base, _, index = name.partition("[")
+    return (base, int(index[:-1])) if index.endswith("]") and index[:-1].isdigit() else (name, None)
+
+
+def _compact(names, index):
+    """Names grouped by parameter with index ranges (``"f[0], Zs[0..5]"``), at most :data:`_NAMED` groups."""
+    groups = {}
+    for i in index:  # a loop over the few involved parameters of a defect
+        base, j = _name_parts(names[i])
+        groups.setdefault(base, []).append(j)
+    text = []
+    for base, indices in groups.items():
+        if None in indices:
+            text.append(base)
+            continue
+        runs, indices = [], sorted(indices)
+        for j in indices:
+            if runs and j == runs[-1][1] + 1:
+                runs[-1][1] = j
+            else:
+                runs.append([j, j])
+        text.append(f"{base}[{', '.join(str(a) if a == b else f'{a}..{b}' for a, b in runs)}]")
+    more = f" and {len(text) - _NAMED} more" if len(text) > _NAMED else ""
+    return ", ".join(text[:_NAMED]) + more
 
 
 # --------------------------------------------------------------------------
@@ -1610,18 +1696,27 @@ def _computed_cofactors(net, system, Q, point_Q, cross):
 
 
 def _full_point_cofactor(net, Q, D_inv, T, H):
+    """The full (B, 3 n, 3 n) cofactor matrix of the points and the cross cofactor (B, P, 3 n) of the outer
+    unknowns and the points.
+
+    With ``F = [W; G_p^T] V^-1`` (P + d, 3 n) the coupling of the points to the outer unknowns and the
+    multipliers (rows ``T_o`` summed per point, and ``H^T``), the inverse of the bordered normal matrix has
+    ``Q_pp = V^-1 + F^T Q_zz F`` and ``Q_zp = -Q_zz F``; the cross cofactor is its outer rows, multipliers'
+    columns of ``Q_zz`` included (Q_ck H^T). Zero for fixed coordinates.
+    """
     B, P, n = net.B, net.P, net.n
     F = np.zeros((B, P + 1, n, 3))
     np.add.at(F, (slice(None), net.cols, net.pt[:, None]), T)
     F = F[:, :P].reshape(B, P, 3 * n)
-    z = Q.shape[-1]
     if H is not None:
         F = np.concatenate([F, np.swapaxes(H.reshape(B, 3 * n, -1), -1, -2)], axis=1)
+    QF = Q @ F  # (B, P + d, 3 n)
     blocks = np.zeros((B, n, 3, n, 3))
     blocks[:, np.arange(n), :, np.arange(n), :] = np.swapaxes(D_inv, 0, 1)
-    full = blocks.reshape(B, 3 * n, 3 * n) + np.swapaxes(F, -1, -2) @ Q[:, :z, :z] @ F
+    full = blocks.reshape(B, 3 * n, 3 * n) + np.swapaxes(F, -1, -2) @ QF
     keep = net.free.reshape(-1)
-    return np.where(keep[None, :, None] & keep[None, None, :], full, 0.0)
+    cross = np.where(keep[None, None, :], -QF[:, :P], 0.0)
+    return np.where(keep[None, :, None] & keep[None, None, :], full, 0.0), cross
 
 
 def _fmt(a):

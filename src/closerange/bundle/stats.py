@@ -13,31 +13,107 @@ From a :class:`closerange.bundle.solver.BundleResult` (computed with
   (standard normal under H0 with ``sigma`` the a priori standard deviations,
   ``sigma_0,prior = 1``) and Pope's tau with ``sigma0`` a posteriori;
 * :func:`data_snooping`: Baarda's iterative data snooping: adjust, test every
-  coordinate, reject the image point with the largest ``|w| > k`` (``k =
-  3.29``, alpha_0 = 0.1 %, two-sided), adjust again without it, until no
-  ``|w|`` exceeds ``k``. One observation at a time, because a gross error
-  spreads into the neighbouring residuals (their w grow by the correlation
-  of the residuals).
+  coordinate, reject the image point with the largest ``|w| > k``, adjust
+  again without it, until no ``|w|`` exceeds ``k``. One observation at a
+  time, because a gross error spreads into the neighbouring residuals
+  (their w grow by the correlation of the residuals).
+
+The critical value. Each coordinate's w-test is two-sided, ``|w_i| > k``
+with ``k = Phi^-1(1 - alpha_0 / 2)`` (:func:`critical_w`):
+
+* **Baarda's choice** (the B-method of testing, 1968): a fixed significance
+  per one-dimensional test, ``alpha_0 = 0.1 %`` (``k = 3.29``,
+  :data:`CRITICAL_W`), with the power ``1 - beta_0 = 80 %`` that sets the
+  non-centrality ``delta_0 = 4.13`` and so the minimal detectable bias of
+  coordinate i, ``delta_0 sigma_i / sqrt(r_i)``. The chance of at least one
+  false rejection in a network of ``n`` tested coordinates is then ``1 - (1 -
+  alpha_0)^n``: 38 % for 480 coordinates, practically 1 for thousands; in a
+  large network data snooping rejects good observations by design.
+* **Ours** (the default): a chosen *family-wise* significance ``alpha``
+  (default :data:`ALPHA` = 5 %), the chance that a network without gross
+  errors loses any observation; the per-test level follows from the number
+  ``n`` of tested coordinates (those with a redundancy number above zero):
+  Sidak ``alpha_0 = 1 - (1 - alpha)^(1/n)`` (``method="sidak"``, exact for
+  independent tests) or Bonferroni ``alpha_0 = alpha / n``
+  (``"bonferroni"``). The w's of one network are correlated; for two-sided
+  tests of jointly normal statistics Sidak's inequality keeps the
+  family-wise rate at or below ``alpha`` (nearly equal when, as in a bundle,
+  most correlations are small). E.g. 480 coordinates, ``alpha = 5 %``:
+  ``alpha_0 = 1.07e-4``, ``k = 3.87``; 20,000 coordinates: ``k = 4.70``.
+  The price is a larger minimal detectable bias (``delta_0`` grows with
+  ``k``). ``method="per-observation"`` keeps Baarda's per-test ``alpha_0 =
+  alpha`` (``alpha = 0.001``: ``k = 3.29``).
 
 The robust alternative to data snooping is the solver's loss function
 (``Options(loss="huber" | "cauchy")``, iteratively reweighted least squares).
 
 References: W. Baarda (1968), A testing procedure for use in geodetic
 networks; A. J. Pope (1976), The statistics of residuals and the detection of
-outliers; K. Kraus, Photogrammetry vol. 2, sec. 4.6 (reliability).
+outliers; Z. Sidak (1967), Rectangular confidence regions for the means of
+multivariate normal distributions, JASA 62; K. Kraus, Photogrammetry vol. 2,
+sec. 4.6 (reliability).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.stats
 
 from ..exceptions import InputError
 
-__all__ = ["ResidualStatistics", "residual_statistics", "correlations", "data_snooping", "Snooping", "CRITICAL_W"]
+__all__ = ["ResidualStatistics", "residual_statistics", "correlations", "data_snooping", "Snooping", "critical_w",
+           "CRITICAL_W", "ALPHA"]
 
-#: Baarda's critical value of the w-test, alpha_0 = 0.1 % two-sided
+#: Baarda's critical value of the w-test, alpha_0 = 0.1 % two-sided per test
 CRITICAL_W = 3.29
+#: the default family-wise significance of data snooping
+ALPHA = 0.05
+_METHODS = ("sidak", "bonferroni", "per-observation")
+
+
+def critical_w(n_tests, alpha=ALPHA, method="sidak"):
+    """Critical value ``k`` of the two-sided w-test and the per-test significance ``alpha_0`` (module docstring).
+
+    Parameters
+    ----------
+    n_tests : int or array_like (...)
+        The number of tested coordinates.
+    alpha : float
+        The family-wise significance (``method="per-observation"``: per test).
+    method : {"sidak", "bonferroni", "per-observation"}
+        ``alpha_0 = 1 - (1 - alpha)^(1/n)``, ``alpha / n`` or ``alpha``.
+
+    Returns
+    -------
+    k : ndarray (...)
+        ``Phi^-1(1 - alpha_0 / 2)``.
+    alpha_0 : ndarray (...)
+
+    Examples
+    --------
+    >>> k, alpha_0 = critical_w(1, alpha=0.001)
+    >>> round(float(k), 2)  # Baarda's 3.29
+    3.29
+    >>> [round(float(critical_w(n)[0]), 2) for n in (480, 20000)]
+    [3.87, 4.7]
+    >>> round(float(critical_w(480, 0.001, "per-observation")[0]), 2)
+    3.29
+    """
+    if method not in _METHODS:
+        raise InputError(f"method must be one of {_METHODS}, got {method!r}")
+    if not (isinstance(alpha, (int, float, np.floating)) and 0 < alpha < 1):
+        raise InputError(f"alpha must be a significance level between 0 and 1, got {alpha!r}")
+    n = np.asarray(n_tests, dtype=float)
+    if np.any(n < 1):
+        raise InputError(f"n_tests must be at least 1, got {n_tests!r}")
+    if method == "sidak":
+        alpha_0 = -np.expm1(np.log1p(-alpha) / n)
+    elif method == "bonferroni":
+        alpha_0 = alpha / n
+    else:
+        alpha_0 = np.full(n.shape, float(alpha))
+    return scipy.stats.norm.isf(alpha_0 / 2.0), alpha_0
 
 
 @dataclass
@@ -60,6 +136,8 @@ class ResidualStatistics:
         The same for weighted control coordinates (0 / NaN where not weighted).
     total_redundancy : (...)
         The sum of all redundancy numbers (= n - u + c).
+    n_tests : (...)
+        The image coordinates tested (a w, i.e. a redundancy number above zero).
     """
 
     residuals: np.ndarray
@@ -70,10 +148,17 @@ class ResidualStatistics:
     control_redundancy_numbers: np.ndarray | None
     control_w: np.ndarray | None
     total_redundancy: np.ndarray
+    n_tests: np.ndarray
 
-    def flags(self, critical=CRITICAL_W):
-        """(..., k) bool: image points with a coordinate whose |w| exceeds ``critical``."""
-        return np.any(np.abs(self.w) > critical, axis=-1)
+    def critical(self, alpha=ALPHA, method="sidak"):
+        """(...) the critical |w| for the family-wise ``alpha`` over this network's ``n_tests`` (:func:`critical_w`)."""
+        return critical_w(np.maximum(self.n_tests, 1), alpha, method)[0]
+
+    def flags(self, alpha=ALPHA, method="sidak", critical=None):
+        """(..., k) bool: image points with a coordinate whose |w| exceeds the critical value (``critical``, or
+        :meth:`critical` of ``alpha`` and ``method``)."""
+        k = self.critical(alpha, method) if critical is None else np.asarray(critical, dtype=float)
+        return np.any(np.abs(self.w) > k[..., None, None], axis=-1)
 
 
 def residual_statistics(result):
@@ -118,6 +203,7 @@ def residual_statistics(result):
         w = np.where(r > 1e-12, v / np.sqrt(qvv), np.nan)
         tau = w / np.asarray(result.sigma0)[..., None, None]
     total = np.sum(r, axis=(-2, -1))
+    n_tests = np.count_nonzero(np.isfinite(w), axis=(-2, -1))
     control_r = control_w = None
     if result.control_residuals is not None:
         pc = np.asarray(result.control_weights, dtype=float)
@@ -128,7 +214,7 @@ def residual_statistics(result):
             control_r = np.where(pc > 0, qc * pc, 0.0)
             control_w = np.where(control_r > 1e-12, result.control_residuals / np.sqrt(np.clip(qc, 0, None)), np.nan)
         total = total + np.sum(control_r, axis=(-2, -1))
-    return ResidualStatistics(v, Qvv, r, w, tau, control_r, control_w, total)
+    return ResidualStatistics(v, Qvv, r, w, tau, control_r, control_w, total, n_tests)
 
 
 def correlations(cov):
@@ -161,6 +247,17 @@ class Snooping:
         Of the final adjustment (its observations: ``kept``).
     kept : ndarray of int
         The observations used in the final adjustment.
+    critical : float
+        The critical |w| of the final test.
+    alpha : float
+        Its family-wise significance (for ``method="per-observation"`` or a
+        given ``critical``: ``1 - (1 - alpha_0)^n_tests``, what it amounts to).
+    alpha_0 : float
+        Its significance per tested coordinate.
+    n_tests : int
+        The coordinates tested in the final adjustment.
+    method : str
+        ``"sidak"``, ``"bonferroni"``, ``"per-observation"`` or ``"given"`` (a ``critical`` value).
     """
 
     rejected: list
@@ -168,16 +265,25 @@ class Snooping:
     result: object
     statistics: ResidualStatistics
     kept: np.ndarray
+    critical: float
+    alpha: float
+    alpha_0: float
+    n_tests: int
+    method: str
 
     def summary(self):
-        lines = [f"data snooping (Baarda, |w| > {CRITICAL_W:g} rejected one at a time): "
-                 f"{len(self.rejected)} observation(s) rejected"]
+        rule = {"sidak": "Sidak", "bonferroni": "Bonferroni", "per-observation": "Baarda's per-test level",
+                "given": "the given critical value"}[self.method]
+        lines = [f"data snooping (Baarda's w-test, the largest |w| > {self.critical:.3f} rejected one at a time): "
+                 f"{len(self.rejected)} observation(s) rejected",
+                 f"  family-wise alpha {self.alpha:.3g} over {self.n_tests} tested coordinates, alpha_0 "
+                 f"{self.alpha_0:.3g} per coordinate ({rule})"]
         lines += [f"  observation {o}: |w| = {w:.2f}" for o, w in zip(self.rejected, self.w_rejected)]
         return "\n".join(lines)
 
 
-def data_snooping(adjust, n_observations, critical=CRITICAL_W, max_rejections=None):
-    """Baarda's iterative data snooping (module docstring).
+def data_snooping(adjust, n_observations, alpha=ALPHA, method="sidak", critical=None, max_rejections=None):
+    """Baarda's iterative data snooping, at a family-wise significance (module docstring).
 
     Parameters
     ----------
@@ -188,8 +294,15 @@ def data_snooping(adjust, n_observations, critical=CRITICAL_W, max_rejections=No
         result's observations to the given ones (``kept`` itself, or a subset
         of it); for example ``lambda kept: metric_bundle(...)`` adapted.
     n_observations : int
-    critical : float
-        The critical |w| (default 3.29: alpha_0 = 0.1 %).
+    alpha : float
+        The family-wise significance (default 5 %): the chance that a network
+        without gross errors loses an observation; ``method="per-observation"``:
+        the significance of each test (Baarda: 0.001).
+    method : {"sidak", "bonferroni", "per-observation"}
+        How the critical value follows from ``alpha`` and the number of
+        tested coordinates of each adjustment (:func:`critical_w`).
+    critical : float, optional
+        A critical |w| to use instead (e.g. :data:`CRITICAL_W`).
     max_rejections : int, optional
         Stop after this many (default: a tenth of the observations).
 
@@ -199,16 +312,26 @@ def data_snooping(adjust, n_observations, critical=CRITICAL_W, max_rejections=No
     """
     kept = np.arange(int(n_observations))
     limit = max(1, n_observations // 10) if max_rejections is None else int(max_rejections)
+    if critical is not None and not (np.isfinite(critical) and critical > 0):
+        raise InputError(f"critical must be a positive number, got {critical!r}")
     rejected, w_rejected = [], []
     while True:  # a loop over rejections (few), not over observations
         result, index = adjust(kept)
         stats = residual_statistics(result)
         if np.ndim(stats.total_redundancy):
             raise InputError("data_snooping works on one network at a time, not a batch")
+        n_tests = max(int(stats.n_tests), 1)
+        if critical is None:
+            k, alpha_0 = (float(a) for a in critical_w(n_tests, alpha, method))
+        else:
+            k, alpha_0 = float(critical), float(2.0 * scipy.stats.norm.sf(critical))
+        family = alpha if critical is None and method != "per-observation" else float(
+            -np.expm1(n_tests * np.log1p(-alpha_0)))
         w = np.nan_to_num(np.abs(stats.w), nan=0.0).max(axis=-1)
         worst = int(np.argmax(w))
-        if w[worst] <= critical or len(rejected) >= limit:
-            return Snooping(rejected, w_rejected, result, stats, np.asarray(index))
+        if w[worst] <= k or len(rejected) >= limit:
+            return Snooping(rejected, w_rejected, result, stats, np.asarray(index), k, family, alpha_0, n_tests,
+                            "given" if critical is not None else method)
         rejected.append(int(np.asarray(index)[worst]))
         w_rejected.append(float(w[worst]))
         kept = kept[kept != rejected[-1]]
