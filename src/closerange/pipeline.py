@@ -874,14 +874,19 @@ def adjust_project(project, options=None, progress=None):
             obs = Observations(rows[kept, 0], rows[kept, 1], obs_xy[kept], obs_sigma[kept])
             network = MetricNetwork(obs, image_camera, cameras, free=free, control=network_control, datum=kind,
                                     datum_points=datum_points)
-            return metric_bundle(network, start_R, start_C, start_X, options)
+            return metric_bundle(network, start_R, start_C, start_X, options, progress=iteration)
 
-    say("bundle adjustment")
+    def iteration(it):
+        say(f"{step['name']}: iteration {it['iteration']}, cost {float(np.ravel(it['cost'])[0]):.6g}")
+
+    step = {"name": "bundle adjustment"}
+    say(step["name"])
     first = bundle(np.arange(len(rows)))
     say("data snooping")
     finals = {}
 
     def adjust(kept):
+        step["name"] = f"data snooping: {len(rows) - len(kept)} rejected, adjusting again"
         finals["result"] = first if len(kept) == len(rows) else bundle(kept)
         return finals["result"].adjustment, kept
 

@@ -599,7 +599,7 @@ class MetricResult:
 # --------------------------------------------------------------------------
 # the public function
 # --------------------------------------------------------------------------
-def metric_bundle(network, R, centers, points, options=None):
+def metric_bundle(network, R, centers, points, options=None, progress=None):
     """Metric bundle adjustment with self-calibration (module docstring).
 
     Parameters
@@ -614,6 +614,8 @@ def metric_bundle(network, R, centers, points, options=None):
         given coordinates replace them).
     options : closerange.bundle.solver.Options or dict, optional
         Default: Levenberg-Marquardt, ``step_tolerance`` 1e-8.
+    progress : callable, optional
+        Called after every iteration with the solver's dict (``iteration``, ``cost``, ...).
 
     Returns
     -------
@@ -700,7 +702,7 @@ def metric_bundle(network, R, centers, points, options=None):
     datum = None if network.datum is not DatumType.INNER_7 else _inner_datum(network.datum_points, n, check_ids)
     adjustment = solve_blocks(model, state, flat_points.reshape(batch + (n, 3)), used,
                               control=network.control, datum=datum, options=options, batch_shapes=[batch],
-                              inactive=check_ids)
+                              inactive=check_ids, progress=progress)
     if datum is None:
         adjustment.datum = {DatumType.CONTROL: "control points", DatumType.MINIMAL: "minimal constraints "
                             "(7 fixed coordinates)"}[network.datum]
