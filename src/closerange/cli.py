@@ -157,5 +157,60 @@ def simulate(
     console.print(f"project: {path}")
 
 
+colmap = typer.Typer(help="Exchange with COLMAP text models (cameras.txt, images.txt, points3D.txt).",
+                     no_args_is_help=True)
+app.add_typer(colmap, name="colmap")
+
+
+@colmap.command("import")
+def colmap_import(
+    model: Path = typer.Argument(..., help="Folder of a COLMAP text model."),
+    project: Path = typer.Argument(..., help="Folder to write the closerange project into."),
+    control: Optional[Path] = typer.Option(None, "--control", help="CSV point,X,Y,Z[,sX,sY,sZ],role of control "
+                                           "and check points named by POINT3D_ID, in the object frame."),
+    sigma: float = typer.Option(1.0, "--sigma", help="Image-measurement standard deviation, pixels."),
+    pixel_size: float = typer.Option(1.0, "--pixel-size", help="mm per pixel (1: image units are pixels)."),
+):
+    """A project from a COLMAP model: georeferenced by control points, or a free network (inner-7)."""
+    from .io.colmap import colmap_to_project, read_colmap
+    from .io.project import read_object_points, write_project
+
+    try:
+        points = None if control is None else read_object_points(control)
+        made = colmap_to_project(read_colmap(model), points, sigma_px=sigma, pixel_size=pixel_size,
+                                 name=model.resolve().name)
+        console.print(f"project: {write_project(made, project)}")
+    except CloserangeError as error:
+        _fail(error)
+    for warning in made.warnings:
+        console.print(f"[yellow]warning:[/] {escape(warning)}", highlight=False)
+
+
+@colmap.command("export")
+def colmap_export(
+    model: Path = typer.Argument(..., help="The COLMAP model the project was imported from."),
+    project: Path = typer.Argument(..., help="The project (for its pixel size)."),
+    results: Path = typer.Argument(..., help="The result folder of closerange adjust (its result.json)."),
+    out: Path = typer.Argument(..., help="Folder for the updated COLMAP model."),
+):
+    """Write the adjusted poses, points and cameras back into the COLMAP model."""
+    import json
+
+    from .exceptions import InputError
+    from .io.colmap import read_colmap, results_to_colmap, write_colmap
+    from .io.project import load_project
+
+    try:
+        loaded = load_project(project)
+        try:
+            figures = json.loads((results / "result.json").read_text())
+        except (OSError, ValueError) as error:
+            raise InputError(f"{results / 'result.json'}: cannot be read ({error})") from None
+        scale = loaded.cameras[0].pixel_size or 1.0
+        console.print(f"COLMAP model: {write_colmap(results_to_colmap(read_colmap(model), figures, scale), out)}")
+    except CloserangeError as error:
+        _fail(error)
+
+
 def main():
     app()

@@ -90,7 +90,7 @@ from .project import CameraSpec, DatumSpec, ImagePointTable, ImageSpec, ObjectPo
 __all__ = [
     "CAMERA_MODELS", "ColmapCamera", "ColmapImage", "ColmapModel", "read_colmap", "write_colmap",
     "pose_to_closerange", "pose_from_closerange", "pixels_to_image", "image_to_pixels",
-    "camera_to_closerange", "camera_from_closerange", "colmap_to_project", "update_colmap",
+    "camera_to_closerange", "camera_from_closerange", "colmap_to_project", "update_colmap", "results_to_colmap",
 ]
 
 # the models closerange converts, with COLMAP's parameter names in COLMAP's order
@@ -1402,3 +1402,53 @@ def _reprojection_errors(cameras, images, xyz, lengths, track, old):
                          "(depth 0): it cannot be projected")
     sums = np.bincount(owner, weights=distance, minlength=len(xyz))
     return np.where(lengths > 0, sums / np.maximum(lengths, 1), old)
+
+
+def results_to_colmap(model, figures, pixel_size=1.0):
+    """:func:`update_colmap` from the figures of ``closerange adjust`` (its ``result.json``).
+
+    ``figures`` must come from a project made by :func:`colmap_to_project`
+    of ``model`` (images by NAME, points by POINT3D_ID, cameras by
+    CAMERA_ID); every image of the model must have been oriented. The angles
+    are converted back with the figures' own convention and unit.
+
+    Raises
+    ------
+    InputError
+        An image of the model that the figures do not hold (not oriented,
+        named in ``failed_images``), or figures of another project.
+    """
+    from ..camera import Brown, Camera
+    from ..rotation import from_angles
+
+    try:
+        images = {i["image"]: i for i in figures["images"]}
+        failed = {f["image"]: f["reason"] for f in figures["failed_images"]}
+    except (KeyError, TypeError) as error:
+        raise InputError(f"the figures are not those of closerange adjust (missing or bad {error})") from None
+    missing = [im.name for im in model.images if im.name not in images]
+    if missing:
+        why = "; ".join(f"{name}: {failed[name]}" if name in failed else f"{name}: not in the results"
+                        for name in missing[:5])
+        raise InputError(f"the results hold no orientation for {len(missing)} image(s) of the COLMAP model "
+                         f"({why}): COLMAP needs a pose for every image")
+    try:
+        angles = figures["angles"]
+        chosen = [images[im.name] for im in model.images]
+        a = np.array([i["angles"] for i in chosen], dtype=float)
+        a = np.radians(a) if angles["unit"] == "deg" else a
+        R = from_angles(a[:, 0], a[:, 1], a[:, 2], angles["convention"])
+        centers = np.array([i["center"] for i in chosen], dtype=float)
+        points = figures["points"]
+        by_id = {c["camera"]: c["parameters"] for c in figures["cameras"]}
+        cameras = None
+        if all(str(c.camera_id) in by_id for c in model.cameras):
+            cameras = []
+            for c in model.cameras:
+                v = {k: p["value"] for k, p in by_id[str(c.camera_id)].items()}
+                brown = Brown(**{k: v[k] for k in Brown.__dataclass_fields__})
+                cameras.append(Camera(v["f"], v["x0"], v["y0"], brown))
+    except (KeyError, TypeError, ValueError) as error:
+        raise InputError(f"the figures are not those of closerange adjust (missing or bad {error})") from None
+    return update_colmap(model, R, centers, [p["XYZ"] for p in points], [p["point"] for p in points],
+                         cameras=cameras, pixel_size=pixel_size)

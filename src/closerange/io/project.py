@@ -109,7 +109,7 @@ from ..rotation import CONVENTIONS
 from .files import write_text_atomic
 
 __all__ = ["Project", "CameraSpec", "ImageSpec", "DatumSpec", "ImagePointTable", "ObjectPointTable",
-           "ProjectError", "load_project", "write_project"]
+           "ProjectError", "load_project", "write_project", "read_object_points"]
 
 #: the interior orientation parameters, as closerange.bundle.metric.CAMERA_PARAMETERS
 CAMERA_PARAMETERS = ("f", "x0", "y0") + tuple(f.name for f in dataclasses.fields(Brown))
@@ -929,6 +929,30 @@ def load_project(path):
     toml_path = path if path.suffix == ".toml" and not path.is_dir() else path / TOML
     directory = toml_path.parent
     return _load(lambda name: (directory / name).read_bytes(), toml_path.name, directory)
+
+
+def read_object_points(path):
+    """An object-points CSV on its own (``point,X,Y,Z[,sX,sY,sZ],role``, as in a project).
+
+    For control and check points given apart from a project, e.g. to
+    georeference a COLMAP model (``closerange colmap import --control``).
+
+    Raises
+    ------
+    ProjectError
+        Listing every problem, with the file's name and line.
+    """
+    path = Path(path)
+    problems = []
+    text = _text(lambda name: path.read_bytes(), path.name, problems)
+    op = None if text is None else _parse_object_points(path.name, text, problems)
+    if op is not None:
+        for group in _repeated(op["point"]):
+            problems.append(f"{path.name} {_lines(op['line'][group])}: point '{op['point'][group[0]]}' is listed "
+                            f"{_times(len(group))}")
+    if problems:
+        raise ProjectError(problems, path)
+    return ObjectPointTable(op["point"], op["XYZ"], op["sigma"], op["role"], op["line"])
 
 
 # --- the writer ------------------------------------------------------------------------------------------------
