@@ -80,3 +80,19 @@ def test_bal_command_solves_a_real_file_and_writes_the_figures(tmp_path):
     bad.write_text("1 1 1\n0 0 1.0\n")
     out = _run("bal", str(bad), cwd=tmp_path)
     assert out.returncode == 1 and "bad.txt" in out.stdout and "Traceback" not in out.stdout + out.stderr
+
+
+def test_design_writes_a_project_that_adjust_solves_with_the_predicted_precision(tmp_path):
+    out = _run("design", "--out", "D", "--images", "16", "--points", "120", cwd=tmp_path)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert {"project.toml", "design.json", "design.html"} <= {p.name for p in (tmp_path / "D").iterdir()}
+    design = json.loads((tmp_path / "D" / "design.json").read_text())
+    out = _run("adjust", "D", "--out", "R", cwd=tmp_path)
+    assert out.returncode == 0, out.stdout + out.stderr
+    result = json.loads((tmp_path / "R" / "result.json").read_text())
+    predicted = {p["point"]: np.array(p["std"]) for p in design["points"]}
+    # the adjustment's a posteriori std = sigma0 x the a priori std the design predicted
+    sigma0 = result["run"]["sigma0"]
+    for p in result["points"]:
+        if p["role"] != "control":
+            np.testing.assert_allclose(p["std"], sigma0 * predicted[p["point"]], rtol=0.05)

@@ -157,6 +157,51 @@ def simulate(
     console.print(f"project: {path}")
 
 
+@app.command("design")
+def design(
+    out: Path = typer.Option(..., "--out", help="Folder for the project, design.json and design.html."),
+    kind: str = typer.Option("ring", "--kind", help="ring | pairs (convergent pairs) | strip (a facade strip)."),
+    images: Optional[int] = typer.Option(None, "--images", help="Images in all (default: ring 50, pairs 16, "
+                                                                "strip 12)."),
+    rings: Optional[int] = typer.Option(None, "--rings", help="Rings at several heights (ring, pairs; default 2), "
+                                                              "rows (strip; default 1)."),
+    points: Optional[int] = typer.Option(None, "--points", help="Random points on the box or the facade (default: "
+                                                                "400, strip 300); not with a points file."),
+    f: float = typer.Option(24.0, "--f", help="Principal distance, mm."),
+    camera_format: str = typer.Option("36x24", "--format", help="Image format WxH, mm."),
+    sigma: float = typer.Option(0.002, "--sigma", help="Image-measurement standard deviation, mm."),
+    survey_object: Optional[str] = typer.Option(
+        None, "--object", help="A box WxDxH in m (default 10x6x4; strip: a facade 20x0.5x8, width x relief x "
+                               "height) or a CSV file of points (columns X,Y,Z; optional point, role, nX,nY,nZ)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the random points, roles and rolls."),
+    keep_going: bool = typer.Option(False, "--keep-going", help="Leave the plan's problems (points seen once, "
+                                                                "weak images) out and write the design anyway."),
+):
+    """Plan a camera network and predict its precision from the normal equations (no noise drawn)."""
+    from .simulate.design import format_from_option, object_from_option, plan_network, preanalysis, write_design
+
+    try:
+        network = plan_network(kind, images=images, rings=rings, points=points, f=f,
+                               camera_format=format_from_option(camera_format), sigma_mm=sigma,
+                               survey_object=None if survey_object is None else object_from_option(survey_object),
+                               seed=seed)
+        with console.status(f"pre-analysis of {len(network.image_ids)} images, {len(network.points)} points ..."):
+            analysis = preanalysis(network, strict=not keep_going)
+        paths = write_design(network, analysis, out)
+    except CloserangeError as error:
+        _fail(error)
+    console.print(analysis.summary(), highlight=False, soft_wrap=True)
+    figures = analysis.statistics()
+    factor, unit = (1000.0, "mm") if figures["object_units"] == "m" else (1.0, figures["object_units"])
+    axes = {p["point"]: p["axes"][0] * factor for p in figures["points"]}
+    console.print("worst points (largest semi-axis, 1 sigma): " + escape(", ".join(
+        f"{p} {axes[p]:.2g} {unit}" for p in figures["worst_points"])), highlight=False)
+    if figures["problems"]:
+        console.print(f"[bold yellow]{len(figures['problems'])} problem(s) left out:[/] "
+                      + escape("; ".join(figures["problems"])), highlight=False)
+    console.print(f"design: {', '.join(str(p) for p in paths)}")
+
+
 colmap = typer.Typer(help="Exchange with COLMAP text models (cameras.txt, images.txt, points3D.txt).",
                      no_args_is_help=True)
 app.add_typer(colmap, name="colmap")

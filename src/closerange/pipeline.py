@@ -1023,12 +1023,12 @@ def _figures(project, orientation, result, snooping, images, image_camera, camer
     misclosures = _misclosures(result, image_camera, rows[out], obs_xy[out])
     flagged = [{"image": names[rows[o, 0]], "point": used_ids[rows[o, 1]], "w": float(wo), "v": vo.tolist()}
                for o, wo, vo in zip(out, snooping.w_rejected, misclosures)]
-    convention_names = conv.split("-")
     return {
         "closerange": version("closerange"),
         "project": project.name,
         "object_units": project.object_units,
-        "angles": {"convention": conv, "unit": "deg" if degrees else "rad", "names": convention_names},
+        "angles": {"convention": conv, "unit": "deg" if degrees else "rad",
+                   "names": ["phi", "omega", "kappa"]},  # to_angles' order in both conventions
         "run": {
             "datum": f"{adj.datum}" + ("" if adj.control == "none" else f"; control {adj.control}"),
             "observations": int(adj.n_observations), "unknowns": int(adj.n_unknowns),

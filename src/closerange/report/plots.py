@@ -15,7 +15,8 @@ from matplotlib.figure import Figure
 
 from ..io.files import write_bytes_atomic
 
-__all__ = ["png_bytes", "check_point_figure", "check_point_errors", "network_figure", "residual_histogram"]
+__all__ = ["png_bytes", "check_point_figure", "check_point_errors", "network_figure", "precision_figure",
+           "ratio_figure", "residual_histogram"]
 
 # point roles and how they are drawn (in this order, so that control points end up on top)
 _ROLE_STYLE = {
@@ -185,6 +186,23 @@ def network_figure(centers, views, points, roles, image_labels=(), title="Networ
     """
     centers, views = np.asarray(centers, float).reshape(-1, 3), np.asarray(views, float).reshape(-1, 3)
     points, roles = np.asarray(points, float).reshape(-1, 3), np.asarray(roles, dtype=str)
+    fig, ax, scene = _images_figure(centers, views, points, image_labels)
+    marker_size = _marker_size(points)
+    for role, style in _ROLE_STYLE.items():
+        mine = (roles == role) & np.isfinite(points).all(axis=1)
+        if mine.any():
+            scale = 2 if role == "control" else 1
+            ax.scatter(*points[mine].T, s=marker_size * scale, depthshade=False, **style)
+    ax.legend(loc="upper left", fontsize=7)
+    _equal_axes(ax, scene)
+    _label_axes(ax, units)
+    ax.set_title(title, fontsize=9, parse_math=False)
+    return fig
+
+
+def _images_figure(centers, views, points, image_labels):
+    """A 3D figure with the perspective centres (triangles) and viewing directions (arrows) drawn; (fig, ax,
+    the finite scene points (k, 3))."""
     scene = np.concatenate([centers, points])
     scene = scene[np.isfinite(scene).all(axis=1)]
     size = np.linalg.norm(np.ptp(scene, axis=0)) if len(scene) > 1 else 1.0
@@ -197,16 +215,119 @@ def network_figure(centers, views, points, roles, image_labels=(), title="Networ
         ax.quiver(*centers.T, *(views * 0.08 * crowd * (size or 1.0)).T, color="darkred", lw=0.8 * crowd + 0.2,
                   arrow_length_ratio=0.3)
         _labels(ax, centers, image_labels)
-    marker_size = float(np.clip(3000 / max(len(points), 1), 1, 16))
-    for role, style in _ROLE_STYLE.items():
-        mine = (roles == role) & np.isfinite(points).all(axis=1)
-        if mine.any():
-            scale = 2 if role == "control" else 1
-            ax.scatter(*points[mine].T, s=marker_size * scale, depthshade=False, **style)
+    return fig, ax, scene
+
+
+def _marker_size(points):
+    """Point markers that shrink with the number of points (20 000 stay readable)."""
+    return float(np.clip(3000 / max(len(points), 1), 1, 16))
+
+
+def precision_figure(centers, views, points, values, image_labels=(), title="Predicted precision", units="m",
+                     value_label="largest semi-axis (m)"):
+    """The network with every point coloured by its precision (e.g. the largest semi-axis of its error ellipsoid).
+
+    Parameters
+    ----------
+    centers, views : (m, 3) arrays
+        Perspective centres and unit viewing directions, as :func:`network_figure`.
+    points : (n, 3) array
+        Object points (non-finite rows are left out).
+    values : (n,) array
+        The colour of each point (viridis, with a colour bar labelled
+        ``value_label``); points whose value is 0 or not finite (fixed
+        control points) are drawn as orange squares instead.
+    image_labels : m image names, drawn beside the centres when there are at most 40
+    title, units, value_label : str
+
+    Returns
+    -------
+    matplotlib.figure.Figure, 8 x 6 inches; the colour bar spans the coloured values' range.
+
+    Examples
+    --------
+    >>> fig = precision_figure([[0, 0, 5]], [[0, 0, -1]], [[0, 0, 0], [1, 0, 0], [0, 1, 0]], [0.0, 1.0, 2.0])
+    >>> fig.axes[1].get_ylabel(), [float(v) for v in fig.axes[1].get_ylim()]
+    ('largest semi-axis (m)', [1.0, 2.0])
+    """
+    centers, views = np.asarray(centers, float).reshape(-1, 3), np.asarray(views, float).reshape(-1, 3)
+    points, values = np.asarray(points, float).reshape(-1, 3), np.asarray(values, float).ravel()
+    fig, ax, scene = _images_figure(centers, views, points, image_labels)
+    fig.set_size_inches(8, 6)
+    drawn = np.isfinite(points).all(axis=1)
+    coloured = drawn & np.isfinite(values) & (values > 0)
+    fixed = drawn & ~coloured
+    marker_size = _marker_size(points)
+    if fixed.any():
+        ax.scatter(*points[fixed].T, s=2 * marker_size, depthshade=False, color="tab:orange", marker="s",
+                   label="fixed (control) points")
+    if coloured.any():
+        dots = ax.scatter(*points[coloured].T, c=values[coloured], cmap="viridis", s=marker_size * 1.5,
+                          depthshade=False, label="points, by precision")
+        fig.colorbar(dots, ax=ax, shrink=0.7, pad=0.1).set_label(value_label, parse_math=False)
     ax.legend(loc="upper left", fontsize=7)
     _equal_axes(ax, scene)
     _label_axes(ax, units)
     ax.set_title(title, fontsize=9, parse_math=False)
+    return fig
+
+
+def ratio_figure(labels, ratios, names=("X", "Y", "Z"), highlight=None, band=(0.9, 1.1),
+                 title="Empirical / predicted standard deviation", what="point"):
+    """The ratios empirical / predicted standard deviation, one column per parameter, against a band.
+
+    Parameters
+    ----------
+    labels : n names (points or images), written under the axis when there are at most 40
+    ratios : (n, k) array, k = len(names)
+        Non-finite ratios are left out (their number is stated in the title).
+    names : k parameter names (one marker each)
+    highlight : (n,) bool, optional
+        Drawn larger with a black edge and named in the legend (check points).
+    band : (low, high)
+        Shaded: where a ratio is expected to lie.
+    title : str
+    what : str
+        The x axis: ``what`` (in the order given).
+
+    Returns
+    -------
+    matplotlib.figure.Figure, 9 x 4 inches; the y axis spans the band and every ratio.
+
+    Examples
+    --------
+    >>> fig = ratio_figure(["1", "2"], [[1.0, 0.95, 1.2], [1.01, float("nan"), 0.99]], highlight=[True, False])
+    >>> fig.axes[0].get_title()
+    'Empirical / predicted standard deviation (2 points; 1 of 6 ratios outside 0.9-1.1; 1 not finite)'
+    """
+    ratios = np.asarray(ratios, float).reshape(len(labels), len(names))
+    highlight = np.zeros(len(labels), bool) if highlight is None else np.asarray(highlight, bool)
+    finite = np.isfinite(ratios)
+    outside = int(np.count_nonzero(finite & ((ratios < band[0]) | (ratios > band[1]))))
+    fig = Figure(figsize=(9, 4))
+    ax = fig.add_subplot()
+    ax.axhspan(*band, color="tab:green", alpha=0.15, label=f"{band[0]:g}-{band[1]:g}")
+    ax.axhline(1.0, color="tab:green", lw=1)
+    x = np.arange(len(labels))
+    for column, (name, marker) in enumerate(zip(names, "os^DvP<>")):
+        ax.scatter(x[~highlight], ratios[~highlight, column], s=10, marker=marker, alpha=0.7, label=name)
+    if highlight.any():
+        for column, marker in zip(range(ratios.shape[1]), "os^DvP<>"):
+            ax.scatter(x[highlight], ratios[highlight, column], s=40, marker=marker, facecolor="tab:red",
+                       edgecolor="black", lw=0.8, label="check points" if column == 0 else None)
+    if len(labels) <= _LABEL_LIMIT:
+        ax.set_xticks(x, [str(label) for label in labels], rotation=90, fontsize=7, parse_math=False)
+    values = ratios[finite]
+    low, high = min(band[0], values.min(initial=band[0])), max(band[1], values.max(initial=band[1]))
+    ax.set_ylim(low - 0.05 * (high - low), high + 0.05 * (high - low))
+    ax.set_xlim(-1, max(len(labels), 1))
+    ax.set_xlabel(f"{what} (in the order of the table)", parse_math=False)
+    ax.set_ylabel("empirical / predicted std")
+    ax.legend(loc="upper right", fontsize=7, ncol=4)
+    missing = int(ratios.size - np.count_nonzero(finite))
+    ax.set_title(f"{title} ({len(labels)} {what}s; {outside} of {ratios.size} ratios outside {band[0]:g}-{band[1]:g}"
+                 + (f"; {missing} not finite" if missing else "") + ")", fontsize=9, parse_math=False)
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.22 if len(labels) <= _LABEL_LIMIT else 0.14, top=0.9)
     return fig
 
 
