@@ -1,12 +1,14 @@
 """Writing results so that a crash never leaves half a file (DESIGN.md)."""
 from __future__ import annotations
 
+import csv
+import io
 import json
 import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["write_bytes_atomic", "write_text_atomic", "write_json_atomic"]
+__all__ = ["write_bytes_atomic", "write_text_atomic", "write_json_atomic", "csv_text"]
 
 
 def _umask():
@@ -38,3 +40,12 @@ def write_text_atomic(path, text):
 def write_json_atomic(path, data):
     """Write ``data`` as indented JSON (see :func:`write_text_atomic`)."""
     return write_text_atomic(path, json.dumps(data, indent=2) + "\n")
+
+
+def csv_text(header, rows):
+    """A CSV table (header line, then ``rows``) as text, ``\\n`` line ends."""
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows(rows)
+    return out.getvalue()

@@ -106,7 +106,7 @@ except ModuleNotFoundError:  # Python 3.10
 from ..camera import Brown, Camera
 from ..exceptions import InputError
 from ..rotation import CONVENTIONS
-from .files import write_text_atomic
+from .files import csv_text, write_text_atomic
 
 __all__ = ["Project", "CameraSpec", "ImageSpec", "DatumSpec", "ImagePointTable", "ObjectPointTable",
            "ProjectError", "load_project", "write_project", "read_object_points"]
@@ -1019,14 +1019,6 @@ def _cell(value):
     return "" if np.isnan(value) else repr(float(value) + 0.0)  # + 0.0: no "-0.0"
 
 
-def _csv(header, rows):
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(header)
-    writer.writerows(rows)
-    return buffer.getvalue()
-
-
 def _render_image_points(project):
     t = project.image_points
     cameras = {c.name: c for c in project.cameras}
@@ -1040,7 +1032,7 @@ def _render_image_points(project):
     if not (t.sigma == camera_sigma[:, None]).all():
         header += IMAGE_COLUMNS[1]
         columns += [map(_cell, sigma[:, 0]), map(_cell, sigma[:, 1])]
-    return _csv(header, zip(*columns))
+    return csv_text(header, zip(*columns))
 
 
 def _render_object_points(project):
@@ -1050,7 +1042,7 @@ def _render_object_points(project):
     if not np.isnan(t.sigma).all():
         header += OBJECT_COLUMNS[1]
         columns += [map(_cell, t.sigma[:, j]) for j in range(3)]
-    return _csv(header + ["role"], zip(*columns, t.role))
+    return csv_text(header + ["role"], zip(*columns, t.role))
 
 
 def write_project(project, directory):

@@ -19,25 +19,15 @@ file or the new one, never half of one.
 """
 from __future__ import annotations
 
-import csv
-import io
 import json
 from pathlib import Path
 
 from ..exceptions import InputError
-from .files import write_text_atomic
+from .files import csv_text, write_text_atomic
 
 __all__ = ["write_results", "RESULT_FILES"]
 
 RESULT_FILES = ("result.json", "images.csv", "points.csv", "residuals.csv", "report.html")
-
-
-def _csv(header, rows):
-    out = io.StringIO()
-    writer = csv.writer(out, lineterminator="\n")
-    writer.writerow(header)
-    writer.writerows(rows)
-    return out.getvalue()
 
 
 def _num(value):
@@ -49,21 +39,22 @@ def render_files(figures):
     from ..report.html import render_html
 
     names = figures["angles"]["names"]
-    images = _csv(["image", "camera", "X", "Y", "Z", "sX", "sY", "sZ"] + names + [f"s{a}" for a in names]
-                  + ["points", "rms_x", "rms_y"],
-                  [[i["image"], i["camera"], *map(_num, i["center"]), *map(_num, i["center_std"]),
-                    *map(_num, i["angles"]), *map(_num, i["angles_std"]), i["points"],
-                    *map(_num, i["rms_residual"])] for i in figures["images"]])
+    images = csv_text(
+        ["image", "camera", "X", "Y", "Z", "sX", "sY", "sZ"] + names + [f"s{a}" for a in names]
+        + ["points", "rms_x", "rms_y"],
+        [[i["image"], i["camera"], *map(_num, i["center"]), *map(_num, i["center_std"]), *map(_num, i["angles"]),
+          *map(_num, i["angles_std"]), i["points"], *map(_num, i["rms_residual"])] for i in figures["images"]])
     check = {c["point"]: c["difference"] for c in figures["check_points"]}
-    points = _csv(["point", "role", "X", "Y", "Z", "sX", "sY", "sZ", "rays", "dX", "dY", "dZ"],
-                  [[p["point"], p["role"], *map(_num, p["XYZ"]), *map(_num, p["std"]), p["rays"],
-                    *(map(_num, check[p["point"]]) if p["point"] in check else ("", "", ""))]
-                   for p in figures["points"]])
-    residuals = _csv(["image", "point", "x", "y", "vx", "vy", "wx", "wy", "rejected"],
-                     [[o["image"], o["point"], *map(_num, o["xy"]), *map(_num, o["v"]), *map(_num, o["w"]), 0]
-                      for o in figures["observations"]]
-                     + [[f["image"], f["point"], "", "", *map(_num, f["v"]), _num(f["w"]), "", 1]
-                        for f in figures["residuals"]["flagged"]])
+    points = csv_text(
+        ["point", "role", "X", "Y", "Z", "sX", "sY", "sZ", "rays", "dX", "dY", "dZ"],
+        [[p["point"], p["role"], *map(_num, p["XYZ"]), *map(_num, p["std"]), p["rays"],
+          *(map(_num, check[p["point"]]) if p["point"] in check else ("", "", ""))] for p in figures["points"]])
+    residuals = csv_text(
+        ["image", "point", "x", "y", "vx", "vy", "wx", "wy", "rejected"],
+        [[o["image"], o["point"], *map(_num, o["xy"]), *map(_num, o["v"]), *map(_num, o["w"]), 0]
+         for o in figures["observations"]]
+        + [[f["image"], f["point"], "", "", *map(_num, f["v"]), _num(f["w"]), "", 1]
+           for f in figures["residuals"]["flagged"]])
     return {"result.json": json.dumps(figures, indent=1) + "\n", "images.csv": images, "points.csv": points,
             "residuals.csv": residuals, "report.html": render_html(figures)}
 
