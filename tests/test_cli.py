@@ -96,3 +96,15 @@ def test_design_writes_a_project_that_adjust_solves_with_the_predicted_precision
     for p in result["points"]:
         if p["role"] != "control":
             np.testing.assert_allclose(p["std"], sigma0 * predicted[p["point"]], rtol=0.05)
+
+
+def test_montecarlo_writes_its_figures_and_report_and_names_a_bad_project(tmp_path):
+    assert _run("simulate", "house", "H", cwd=tmp_path).returncode == 0
+    out = _run("montecarlo", "H", "--trials", "12", "--out", "MC", cwd=tmp_path)
+    assert out.returncode == 0, out.stdout + out.stderr
+    f = json.loads((tmp_path / "MC" / "montecarlo.json").read_text())
+    assert f["kind"] == "montecarlo" and f["trials"] == 12 and f["converged"] == 1.0
+    assert len(f["points"]) == 25 and len(f["images"]) == 4
+    assert (tmp_path / "MC" / "montecarlo.html").stat().st_size > 10_000
+    out = _run("montecarlo", "nowhere", "--trials", "3", cwd=tmp_path)
+    assert out.returncode == 1 and "nowhere" in out.stdout and "Traceback" not in out.stdout + out.stderr

@@ -129,6 +129,52 @@ def adjust(
                       + escape("; ".join(f"{f['image']}: {f['reason']}" for f in failed)), highlight=False)
 
 
+@app.command("montecarlo")
+def montecarlo_command(
+    project: Path = typer.Argument(..., help="A project folder (with project.toml) or its project.toml."),
+    trials: int = typer.Option(..., "--trials", help="Number of trials."),
+    seed: int = typer.Option(0, "--seed", help="Trial k draws its noise from numpy.random.default_rng((seed, k))."),
+    workers: Optional[int] = typer.Option(None, "--workers",
+                                          help="Run on a local dask cluster of N worker processes "
+                                               "(needs the dask extra of closerange); default: serially."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler",
+                                            help="Run on an existing dask cluster: its scheduler's address, "
+                                                 "e.g. tcp://10.0.0.5:8786."),
+    gross: int = typer.Option(0, "--gross", help="Gross errors (20 sigma) per trial, to measure data snooping."),
+    control_noise: bool = typer.Option(False, "--control-noise",
+                                       help="Also perturb the control points with their standard deviations."),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the figures to this JSON file."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Folder for montecarlo.json and montecarlo.html."),
+):
+    """Simulate the project TRIALS times, solve each trial from scratch, compare empirical and predicted precision."""
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
+                               TimeRemainingColumn)
+
+    from .io.files import write_json_atomic, write_text_atomic
+    from .io.project import load_project
+    from .simulate.montecarlo import montecarlo
+
+    try:
+        loaded = load_project(project)
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                      TimeRemainingColumn(), console=console, transient=True) as bar:
+            task = bar.add_task(f"{escape(loaded.name)}: trials", total=trials)
+            result = montecarlo(loaded, trials, seed=seed, workers=workers, scheduler=scheduler, gross_errors=gross,
+                                control_noise=control_noise,
+                                progress=lambda done, total: bar.update(task, completed=done))
+    except CloserangeError as error:
+        _fail(error)
+    _report(result, json_out)
+    if out is not None:
+        from .report.analysis import render_montecarlo
+
+        figures = result.statistics()
+        out.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(out / "montecarlo.json", figures)
+        write_text_atomic(out / "montecarlo.html", render_montecarlo(figures))
+        console.print(f"results: {out / 'montecarlo.json'}, {out / 'montecarlo.html'}")
+
+
 SIMULATIONS = ("house", "freenet", "ring")
 
 
