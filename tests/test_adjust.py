@@ -186,3 +186,30 @@ def test_the_50_image_ring_is_adjusted_in_seconds_and_its_report_shows_every_ima
     html = (tmp_path / "R" / "report.html").read_text()
     assert all(f">{image['image']}<" in html for image in f["images"])
     assert all(f">{p['point']}<" in html for p in f["points"])
+
+
+def _without_times(figures):
+    run = {k: v for k, v in figures["run"].items() if k != "time_s"}
+    return json.dumps({**figures, "run": run}, sort_keys=True)
+
+
+def test_many_projects_on_two_dask_workers_equal_the_serial_run():
+    from closerange.pipeline import adjust_projects
+
+    epochs = [ring_network(images=12, points=80, seed=13).project(seed=k) for k in range(3)]
+    serial = adjust_projects(epochs)
+    parallel = adjust_projects(epochs, workers=2)
+    assert all(reason is None for _, reason in serial + parallel)
+    assert [_without_times(f) for f, _ in serial] == [_without_times(f) for f, _ in parallel]
+
+
+def test_adjust_of_several_projects_names_the_one_that_fails_and_writes_the_others(tmp_path):
+    for name, seed in (("E1", 1), ("E2", 2)):
+        assert _run("simulate", "ring", name, "--images", "12", "--seed", str(seed), cwd=tmp_path).returncode == 0
+    # E2: every image sees too few points for an orientation
+    rows = (tmp_path / "E2" / "image_points.csv").read_text().splitlines()
+    keep = [rows[0]] + [r for r in rows[1:] if int(r.split(",")[1]) <= 3]
+    (tmp_path / "E2" / "image_points.csv").write_text("\n".join(keep) + "\n")
+    out = _run("adjust", "E1", "E2", "--out", "R", cwd=tmp_path)
+    assert out.returncode == 1 and "E2:" in out.stdout and "Traceback" not in out.stdout + out.stderr
+    assert (tmp_path / "R" / "E1" / "result.json").exists() and not (tmp_path / "R" / "E2").exists()

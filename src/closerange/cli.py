@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import List, Optional
 
 import numpy as np
 import typer
@@ -101,18 +101,46 @@ def bal(
 
 @app.command("adjust")
 def adjust(
-    project: Path = typer.Argument(..., help="A project folder (with project.toml) or its project.toml."),
-    out: Path = typer.Option(Path("results"), "--out", help="Folder for the result files and report.html."),
+    projects: List[Path] = typer.Argument(..., help="Project folders (with project.toml) or their project.toml."),
+    out: Path = typer.Option(Path("results"), "--out",
+                             help="Folder for the result files and report.html (several projects: a subfolder each)."),
+    workers: Optional[int] = typer.Option(None, "--workers", help="Several projects: run them on a local dask "
+                                                                  "cluster of N worker processes."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Several projects: run them on an existing "
+                                                                      "dask cluster (its scheduler's address)."),
 ):
     """Orient every image without approximate values, adjust the bundle, flag outliers, write the results."""
-    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
     from .io.project import load_project
     from .io.results import write_results
-    from .pipeline import adjust_project
+    from .pipeline import adjust_project, adjust_projects
 
+    if len(projects) > 1:
+        names = [p.resolve().name if p.suffix != ".toml" else p.resolve().parent.name for p in projects]
+        if len(set(names)) < len(names):
+            _fail("the project folders must have different names (each gets its own result folder)")
+        try:
+            loaded = [load_project(p) for p in projects]
+            with Progress(TextColumn("projects"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                          console=console, transient=True) as bar:
+                task = bar.add_task("", total=len(loaded))
+                runs = adjust_projects(loaded, workers, scheduler,
+                                       progress=lambda done, total: bar.update(task, completed=done))
+            for name, (figures, reason) in zip(names, runs):
+                if figures is not None:
+                    write_results(figures, out / name)
+                    console.print(f"{escape(name)}: sigma0 {figures['run']['sigma0']:.4g}, "
+                                  f"{len(figures['images'])} images, {len(figures['failed_images'])} not oriented: "
+                                  f"{out / name}", highlight=False)
+        except CloserangeError as error:
+            _fail(error)
+        bad = [f"{name}: {reason}" for name, (_, reason) in zip(names, runs) if reason is not None]
+        if bad:
+            _fail(f"{len(bad)} of {len(names)} projects could not be adjusted: " + "; ".join(bad))
+        return
     try:
-        loaded = load_project(project)
+        loaded = load_project(projects[0])
         with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(), console=console,
                       transient=True) as bar:
             task = bar.add_task("loading", total=None)

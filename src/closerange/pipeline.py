@@ -40,7 +40,8 @@ from .orient.resection import resection
 from .orient.strip import bridge, form_strip
 from .rotation import to_angles
 
-__all__ = ["ImagePoints", "Chain", "analytical_chain", "chain_covariance"]
+__all__ = ["ImagePoints", "Chain", "analytical_chain", "chain_covariance", "NetworkOrientation", "orient_network",
+           "ProjectResult", "adjust_project", "adjust_projects"]
 
 
 @dataclass(frozen=True)
@@ -896,6 +897,25 @@ def adjust_project(project, options=None, progress=None):
                        obs_xy, given, role, compared, warnings)
     return ProjectResult(project, orientation, result, snooping, tuple(image_names[i] for i in images), used_ids,
                          figures)
+
+
+def _adjust_one(_, project):
+    """One project of :func:`adjust_projects`: its figures, or the sentence why it could not be adjusted."""
+    try:
+        return adjust_project(project).statistics(), None
+    except CloserangeError as error:
+        return None, str(error)
+
+
+def adjust_projects(projects, workers=None, scheduler=None, progress=None):
+    """Adjust many projects (or epochs), serially or on a dask cluster (:func:`closerange.parallel.run_chunks`).
+
+    Returns ``[(figures, None) or (None, reason)]`` in the order of
+    ``projects``: a project that cannot be adjusted is named by its reason
+    and the others are still solved.
+    """
+    from .parallel import run_chunks
+    return run_chunks(_adjust_one, None, list(projects), workers, scheduler, progress).results
 
 
 def _dlt_parameters(R, centers, cameras):

@@ -49,14 +49,14 @@ control points for a resection, else
 project's or the truth's adjustment could not orient (with the reason) and
 points it left out.
 
-Parallel runs (the optional extra ``closerange[dask]``): ``workers=N`` starts
-a ``dask.distributed.LocalCluster`` of N single-threaded worker processes on
+Parallel runs (the optional extra ``closerange[dask]``, through
+:func:`closerange.parallel.run_chunks`): ``workers=N`` starts a
+``dask.distributed.LocalCluster`` of N single-threaded worker processes on
 the loopback interface for the run; ``scheduler="tcp://host:port"`` uses an
 existing cluster. The trials go in chunks (one task per chunk, not per
-trial), the plan is shipped to every worker once; the LocalCluster's
-workers run without dask's statistical profiler (its stack sampling made
-the trials 1.7 times slower) and import closerange before the clock of the
-trials starts (that is start-up, ``MonteCarlo.startup_s``). The workers start
+trial; at most :data:`MAX_CHUNK`, about four chunks per worker), the plan is
+shipped to every worker once; the workers import closerange before the clock
+of the trials starts (that is start-up, ``MonteCarlo.startup_s``). The workers start
 processes by ``spawn``: a script that calls :func:`montecarlo` with workers
 needs the ``if __name__ == "__main__":`` guard.
 """
@@ -69,7 +69,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..bundle.stats import ALPHA
 from ..exceptions import CloserangeError, InputError
+from ..parallel import run_chunks
 
 __all__ = ["MonteCarlo", "montecarlo", "brown_inverse", "exact_image_points", "point_ids"]
 
@@ -284,11 +286,8 @@ def _trial(plan, k):
 
 
 def _run_chunk(plan, trials):
-    """The trials ``trials`` (a chunk) with one BLAS thread: a list of :class:`_Trial`."""
-    from ..bundle.solver import _threads
-
-    with _threads(1):
-        return [_trial(plan, int(k)) for k in trials]
+    """The trials ``trials`` (a chunk): a list of :class:`_Trial`."""
+    return [_trial(plan, int(k)) for k in trials]
 
 
 # --------------------------------------------------------------------------
@@ -612,14 +611,12 @@ def montecarlo(project, trials, seed=0, workers=None, scheduler=None, gross_erro
     plan = _Plan(exact, seed, gross_errors, float(gross_size), control if control_noise else np.zeros(0, np.int64),
                  tuple(image.name for image in project.images), ids, project.angle_convention, bool(project.degrees))
     say = progress or (lambda done, total: None)
-    if workers is None and scheduler is None:
-        records, used, startup = [], None, 0.0
-        for k in range(trials):
-            records += _run_chunk(plan, [k])
-            say(k + 1, trials)
-    else:
-        records, used, startup = _on_dask(plan, trials, workers, scheduler, say)
-    records.sort(key=lambda r: r.k)
+    serial = workers is None and scheduler is None
+    size = 1 if serial else max(1, min(MAX_CHUNK, math.ceil(trials / (4 * (workers or 2)))))
+    chunks = [range(k, min(k + size, trials)) for k in range(0, trials, size)]
+    run = run_chunks(_run_chunk, plan, chunks, workers, scheduler,
+                     progress=lambda done, total: say(min(trials, done * size), trials))
+    records, used, startup = [r for chunk in run.results for r in chunk], run.workers, run.startup_s
     stack = {name: np.stack([getattr(r, name) for r in records]) for name in ("centers", "angles", "points")}
     converged = np.array([r.converged for r in records], dtype=bool)
     role_of = dict(zip((str(p) for p in objects.point), role))
@@ -633,7 +630,7 @@ def montecarlo(project, trials, seed=0, workers=None, scheduler=None, gross_erro
         predicted_point_std=predicted_point, converged=converged, gross_errors=gross_errors,
         gross_size=float(gross_size), control_noise=bool(control_noise),
         detected=np.array([r.detected for r in records]), false_alarms=np.array([r.false_alarms for r in records]),
-        alpha=float(project.adjustment.get("alpha", 0.001)),
+        alpha=float(project.adjustment.get("alpha", ALPHA)),
         failures=[{"trial": r.k, "reason": r.reason} for r in records if r.reason is not None],
         time_s=time.perf_counter() - start, startup_s=startup, truth_result=truth_result, **stack)
 
@@ -679,51 +676,3 @@ def _check_result(project, result):
 def _refuse(project, problems):
     if problems:
         raise InputError(f"project {project.name} is not a plan every trial can solve: " + "; ".join(problems))
-
-
-def _warm_up():
-    """Import what a trial needs (part of a worker's start-up, not of its first trials)."""
-    from .. import pipeline
-    from ..bundle import metric, solver, stats  # noqa: F401
-    return pipeline.__name__
-
-
-def _on_dask(plan, trials, workers, scheduler, say):
-    """Run the trials in chunks on a dask cluster: (records, workers, start-up seconds)."""
-    try:
-        import dask
-        from dask.distributed import Client, LocalCluster, as_completed
-    except ImportError:
-        raise InputError("running on workers needs dask: pip install 'closerange[dask]'") from None
-    start = time.perf_counter()
-    cluster = None
-    if scheduler is None:
-        with dask.config.set({"distributed.worker.profile.enabled": False}):  # its sampling slowed trials 1.7x
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                   dashboard_address=None)
-    try:
-        client = Client(cluster if cluster is not None else scheduler)
-    except (OSError, TimeoutError) as error:
-        if cluster is not None:
-            cluster.close()
-        raise InputError(f"cannot connect to the dask scheduler {scheduler}: {error}") from None
-    try:
-        client.wait_for_workers(workers or 1)
-        client.run(_warm_up)
-        used = len(client.scheduler_info()["workers"])
-        startup = time.perf_counter() - start
-        shipped = client.scatter(plan, broadcast=True)
-        size = max(1, min(MAX_CHUNK, math.ceil(trials / (4 * used))))
-        futures = [client.submit(_run_chunk, shipped, range(k, min(k + size, trials)), pure=False)
-                   for k in range(0, trials, size)]
-        records, done = [], 0
-        for future in as_completed(futures):
-            chunk = future.result()
-            records += chunk
-            done += len(chunk)
-            say(done, trials)
-        return records, used, startup
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
