@@ -221,3 +221,11 @@ def test_exact_measurements_with_distortion_reproduce_the_truth():
     exact = dataclasses.replace(project, image_points=dataclasses.replace(project.image_points, xy=xy))
     result = adjust_project(exact).bundle
     assert np.abs(result.points - H.points).max() < 1e-8 and np.abs(result.centers - H.centers).max() < 1e-8
+
+
+def test_the_planned_50_image_ring_converges_in_every_trial_without_approximations():
+    net = ring_network(images=50)
+    result = montecarlo(net.project(), 3, seed=5, truth=net)
+    assert result.converged.all() and result.failures == []
+    errors = result.point_errors()[:, np.array(result.roles) != "control"]
+    assert np.abs(errors / result.predicted_point_std[np.array(result.roles) != "control"]).max() < 6

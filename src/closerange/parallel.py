@@ -36,6 +36,10 @@ class Chunks:
     workers: int | None
     startup_s: float
 
+    def summary(self):
+        where = "serially in this process" if self.workers is None else f"on {self.workers} dask worker(s)"
+        return f"{len(self.results)} task(s) run {where}; cluster start-up {self.startup_s:.2f} s"
+
 
 def _one_thread(function, shared, chunk):
     from .bundle.solver import _threads
@@ -78,8 +82,9 @@ def run_chunks(function, shared, chunks, workers=None, scheduler=None, progress=
 
     Examples
     --------
-    >>> run_chunks(lambda base, chunk: [base + k for k in chunk], 10, [[0, 1], [2]]).results
-    [[10, 11], [12]]
+    >>> run = run_chunks(lambda base, chunk: [base + k for k in chunk], 10, [[0, 1], [2]])
+    >>> run.results, run.summary()
+    ([[10, 11], [12]], '2 task(s) run serially in this process; cluster start-up 0.00 s')
     """
     chunks = list(chunks)
     say = progress or (lambda done, total: None)
