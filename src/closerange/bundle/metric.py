@@ -710,11 +710,10 @@ def metric_bundle(network, R, centers, points, options=None, progress=None):
 
 
 def _inner_datum(datum_points, n, check_ids):
-    """The inner constraints over the datum points (default: every point that takes part, the check points held
-    out: they are not unknowns)."""
+    """The inner constraints over the datum points (default: every point that takes part; the solver leaves
+    out the check points, which are not unknowns)."""
     if datum_points is None:
-        return dataclasses.replace(datum_module.similarity(points=np.setdiff1d(np.arange(n), check_ids)),
-                                   name=datum_module.similarity().name)
+        return datum_module.similarity()
     check = np.intersect1d(datum_module.datum_mask(n, datum_points).nonzero()[0], check_ids)
     if len(check):
         raise InputError(f"datum point {int(check[0])} is a check point; datum points must take part in the "

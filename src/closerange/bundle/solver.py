@@ -691,6 +691,7 @@ def solve_blocks(model, state, points, observations, control=None, fictitious=No
             raise InputError("inactive (check) points must not have observations in the adjustment")
         net.free[inactive] = False
         net.point_free = net.free.any(axis=1)
+        net.datum_rows = net._datum_rows(datum)  # the inner constraints over the points that take part
     net.progress = progress
     return net.run(model, tuple(np.asarray(a) for a in state))
 
