@@ -64,11 +64,10 @@ def test_demo_freenet_writes_the_issue_json(tmp_path):
 
 
 def test_bal_command_solves_a_real_file_and_writes_the_figures(tmp_path):
-    from pathlib import Path
-
     from closerange.io.bal import cost, read_bal
+    from helpers import shared_data
 
-    path = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "bal" / "dubrovnik-3-7-pre.txt"
+    path = shared_data("bal", "dubrovnik-3-7-pre.txt")
     out = _run("bal", str(path), "--json", "b.json", cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     f = json.loads((tmp_path / "b.json").read_text())

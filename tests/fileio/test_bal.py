@@ -21,8 +21,9 @@ from closerange import Camera
 from closerange.camera import collinearity
 from closerange.exceptions import InputError
 from closerange.io import bal
+from helpers import shared_data
 
-DATA = Path(__file__).parents[2] / ".." / "shared" / "data" / "bal"
+DATA = shared_data("bal")
 FILES = ["dubrovnik-1-1-pre.txt", "dubrovnik-3-7-18-pre.txt", "dubrovnik-3-7-pre.txt", "problem-49-7776-pre.txt"]
 LADYBUG = "problem-49-7776-pre.txt"
 FIELDS = ("camera_index", "point_index", "xy", "cameras", "points")

@@ -1,8 +1,8 @@
 """COLMAP text models (closerange.io.colmap): format, conventions, conversions, bad input.
 
 Independent truths: pycolmap 4.2 -- COLMAP's own C++ writer, reader and
-projection -- for the peer tests (which importorskip it; pycolmap is in the
-``bench`` extra), scipy's Rotation for the quaternion, hand-derived poses and
+projection -- for the peer tests (pycolmap is in the ``test`` extra: a missing
+install fails them), scipy's Rotation for the quaternion, hand-derived poses and
 projections, and simulations with known parameters.
 """
 import dataclasses
@@ -262,7 +262,7 @@ def assert_model_equals_reconstruction(model, rec, pycolmap):
 
 
 def test_pycolmap_model_is_read_exactly_and_written_back_byte_for_byte(tmp_path):
-    pycolmap = pytest.importorskip("pycolmap")
+    import pycolmap
     rec = pycolmap_reconstruction(pycolmap)
     (tmp_path / "theirs").mkdir()
     rec.write_text(tmp_path / "theirs")
@@ -298,7 +298,7 @@ def test_projection_equals_pycolmap(tmp_path, model_name):
     """pycolmap projects points seen by posed images; closerange's collinearity projection with the converted
     pose and camera equals Brown's correction of the pixels pycolmap gives: to 1e-9 px without distortion,
     within the fit RMS (itself < 0.01 px) with it."""
-    pycolmap = pytest.importorskip("pycolmap")
+    import pycolmap
     rng = np.random.default_rng(2)
     rec = pycolmap_reconstruction(pycolmap)
     (tmp_path / "m").mkdir()
@@ -332,7 +332,7 @@ def test_camera_from_closerange_equals_pycolmap_projection(model_name, brown, li
     """A closerange camera (f = 8 mm, 5 um pixels, Brown's correction) converted to COLMAP: pycolmap's
     projection of the ray of each measured point (its corrected image vector) lands on the measured pixel,
     to 1e-9 px without distortion, within the fit RMS (< 0.01 px with two radial terms) with it."""
-    pycolmap = pytest.importorskip("pycolmap")
+    import pycolmap
     ps, rng = 0.005, np.random.default_rng(3)
     camera = Camera(8.0, 0.031, -0.017, brown)
     converted, fit_rms = colmap.camera_from_closerange(camera, model_name, WIDTH, HEIGHT, ps, camera_id=7)
@@ -609,7 +609,7 @@ def test_update_colmap_writes_a_result_back():
 
 def test_update_colmap_errors_equal_pycolmap(tmp_path):
     """ERROR as COLMAP computes it (Reconstruction.update_point_3d_errors) after writing a result back."""
-    pycolmap = pytest.importorskip("pycolmap")
+    import pycolmap
     model, R_cw, centers, X = simulated_colmap(noise_px=0.5)
     R, C = colmap.pose_to_closerange([im.qvec for im in model.images], [im.tvec for im in model.images])
     rng = np.random.default_rng(10)
