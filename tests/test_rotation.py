@@ -133,3 +133,26 @@ def test_orthogonality_conditions_have_full_rank_where_the_printed_set_does_not(
     M = RNG.normal(size=(3, 3))
     assert_jacobian(lambda r: rotation.orthogonality(r.reshape(3, 3))[0],
                     lambda r: rotation.orthogonality(r.reshape(3, 3))[1], M.ravel())
+
+
+@pytest.mark.parametrize("convention", ["phi-omega-kappa", "omega-phi-kappa"])
+def test_angle_covariance_carries_an_increment_covariance_like_central_differences(convention):
+    rng = np.random.default_rng(7)
+    R = rotation.from_angles(*rng.uniform(-1.2, 1.2, (3, 20)), convention=convention)
+    A = rng.normal(size=(20, 3, 3))
+    theta_cov = A @ np.swapaxes(A, -1, -2) * 1e-6
+    h = 1e-6
+
+    def turned(theta):  # R <- exp([theta]x) R (Rodrigues)
+        angle = np.linalg.norm(theta)
+        k = theta / angle
+        K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        return (np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K) @ R
+
+    def angles(theta):
+        return rotation.to_angles(turned(theta), convention)
+
+    J = np.stack([(angles(h * e) - angles(-h * e)) / (2 * h) for e in np.eye(3)], axis=-1)
+    expected = J @ theta_cov @ np.swapaxes(J, -1, -2)
+    np.testing.assert_allclose(rotation.angle_covariance(R, theta_cov, convention), expected, rtol=1e-6,
+                               atol=1e-9 * np.abs(expected).max())

@@ -38,7 +38,7 @@ from .orient.intersection import intersect, linear_intersection
 from .orient.relative import relative_orientation
 from .orient.resection import resection
 from .orient.strip import bridge, form_strip
-from .rotation import to_angles
+from .rotation import angle_covariance, to_angles
 
 __all__ = ["ImagePoints", "Chain", "analytical_chain", "chain_covariance", "NetworkOrientation", "orient_network",
            "ProjectResult", "adjust_project", "adjust_projects"]
@@ -995,16 +995,6 @@ class ProjectiveResult:
         return self.adjustment.summary()
 
 
-def _angle_std(R, eo_cov, convention):
-    """(m, 3) standard deviations of the angles from the covariance of (Xs, Ys, Zs, theta) (rad)."""
-    from .rotation import angles_jacobian
-    skew = np.zeros((3, 3, 3))
-    skew[0, 2, 1], skew[0, 1, 2], skew[1, 0, 2], skew[1, 2, 0], skew[2, 1, 0], skew[2, 0, 1] = 1, -1, 1, -1, 1, -1
-    dR = np.einsum("aij,mjk->maik", skew, R).reshape(len(R), 3, 9)  # d R / d theta_a, R <- exp([theta]x) R
-    J = angles_jacobian(R, convention) @ np.swapaxes(dR, -1, -2)  # (m, 3, 3)
-    return np.sqrt(np.diagonal(J @ eo_cov[:, 3:, 3:] @ np.swapaxes(J, -1, -2), axis1=-2, axis2=-1))
-
-
 def _misclosures(result, image_camera, rows, xy):
     """Computed - corrected measured image coordinates (k, 2) mm of observations left out of ``result``."""
     from .bundle.metric import brown_correction
@@ -1031,7 +1021,7 @@ def _figures(project, orientation, result, snooping, images, image_camera, camer
     names = [project.images[i].name for i in images]
     eo_std = np.sqrt(np.clip(np.diagonal(result.eo_cov, axis1=-2, axis2=-1), 0, None))
     angles = to_angles(result.R, conv)
-    angle_std = _angle_std(result.R, result.eo_cov, conv)
+    angle_std = np.sqrt(np.diagonal(angle_covariance(result.R, result.eo_cov[:, 3:, 3:], conv), axis1=-2, axis2=-1))
     v, w = result.residuals, stats.w
     img_of, pt_of = rows[kept, 0], rows[kept, 1]
     rays = np.bincount(pt_of, minlength=len(used_ids))

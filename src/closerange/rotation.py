@@ -29,7 +29,8 @@ import numpy as np
 
 from .exceptions import InputError
 
-__all__ = ["from_angles", "to_angles", "orthonormalize", "angles_jacobian", "orthogonality", "CONVENTIONS"]
+__all__ = ["from_angles", "to_angles", "orthonormalize", "angles_jacobian", "angle_covariance", "orthogonality",
+           "CONVENTIONS"]
 
 
 def _rphi(a):
@@ -205,6 +206,28 @@ def angles_jacobian(R, convention="phi-omega-kappa"):
 
 
 _PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+
+
+def angle_covariance(R, theta_cov, convention="phi-omega-kappa"):
+    """Covariance (..., 3, 3) of ``(phi, omega, kappa)`` from that of a small object-frame rotation.
+
+    ``theta_cov`` (..., 3, 3) is the covariance of ``theta`` in ``R <- exp([theta]x) R`` (the bundle's
+    rotation increment, rad^2); ``dR / dtheta_a = [e_a]x R`` carried through :func:`angles_jacobian`.
+
+    Examples
+    --------
+    A rotation about the image axis only, of 1e-6 rad^2, is a kappa variance at phi = omega = 0:
+
+    >>> cov = angle_covariance(np.eye(3), np.diag([0.0, 0.0, 1e-6]))
+    >>> (np.diag(cov).round(12) + 0.0).tolist()
+    [0.0, 0.0, 1e-06]
+    """
+    R = _check_rotation(R, "R")
+    skew = np.zeros((3, 3, 3))
+    skew[0, 2, 1], skew[0, 1, 2], skew[1, 0, 2], skew[1, 2, 0], skew[2, 1, 0], skew[2, 0, 1] = 1, -1, 1, -1, 1, -1
+    dR = np.einsum("aij,...jk->...aik", skew, R).reshape(R.shape[:-2] + (3, 9))
+    J = angles_jacobian(R, convention) @ np.swapaxes(dR, -1, -2)
+    return J @ np.asarray(theta_cov, dtype=float) @ np.swapaxes(J, -1, -2)
 
 
 def orthogonality(R):

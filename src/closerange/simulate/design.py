@@ -13,8 +13,8 @@ its cofactor matrix, with weights ``1 / sigma^2`` of the planned image
 sigma, is the a priori covariance (``sigma0 = 1``). The covariance of a
 point is summarised by the semi-axes of its 1-sigma error ellipsoid (square
 roots of the eigenvalues); the angles' standard deviations come from the
-rotation increments by the angle Jacobian (the pipeline's
-``_angle_std``, :func:`closerange.rotation.angles_jacobian`).
+rotation increments by the angle Jacobian
+(:func:`closerange.rotation.angle_covariance`).
 
 A bad plan is named before anything is solved, one sentence per problem
 (:class:`PlanError`): a point seen in fewer than 2 images (it cannot be
@@ -44,8 +44,8 @@ from ..bundle.solver import Control, Observations, Options
 from ..camera import Camera
 from ..exceptions import InputError
 from ..io.project import Project
-from ..pipeline import MIN_CONTROL_RESECTION, MIN_TIE_RESECTION, _angle_std, adjust_project
-from ..rotation import CONVENTIONS, to_angles
+from ..pipeline import MIN_CONTROL_RESECTION, MIN_TIE_RESECTION, adjust_project
+from ..rotation import CONVENTIONS, angle_covariance, to_angles
 from .network import Network, SurveyObject, pairs_network, points_object, ring_network, strip_network
 
 __all__ = ["Preanalysis", "PlanError", "preanalysis", "plan_problems", "plan_network", "load_object",
@@ -478,7 +478,8 @@ def _result(name, units, sigma_mm, convention, degrees, image_ids, point_ids, ro
     eo_cov = bundle.cofactor[eo[:, :, None], eo[:, None, :]]
     return Preanalysis(name=name, object_units=units, sigma_mm=sigma_mm, convention=convention, degrees=degrees,
                        image_ids=tuple(image_ids), R=bundle.R, centers=bundle.centers, eo_cov=eo_cov,
-                       angle_std=_angle_std(bundle.R, eo_cov, convention), image_points=np.asarray(image_points),
+                       angle_std=np.sqrt(np.diagonal(angle_covariance(bundle.R, eo_cov[:, 3:, 3:], convention),
+                                                     axis1=-2, axis2=-1)), image_points=np.asarray(image_points),
                        point_ids=tuple(point_ids), roles=np.asarray(roles, dtype=str), points=bundle.points,
                        rays=np.asarray(rays), point_cov=bundle.adjustment.point_cofactor, problems=tuple(problems),
                        warnings=tuple(warnings) + _gimbal_warning(bundle.R, image_ids, convention), bundle=bundle,

@@ -549,8 +549,8 @@ def montecarlo(project, trials, seed=0, workers=None, scheduler=None, gross_erro
     [29.98, 36.17, 47.12]
     """
     from ..bundle.metric import camera_from_vector, camera_vector
-    from ..pipeline import _angle_std, adjust_project
-    from ..rotation import to_angles
+    from ..pipeline import adjust_project
+    from ..rotation import angle_covariance, to_angles
 
     start = time.perf_counter()
     trials, seed, gross_errors = (_count(v, name, low) for v, name, low in (
@@ -604,7 +604,8 @@ def montecarlo(project, trials, seed=0, workers=None, scheduler=None, gross_erro
     m = len(project.images)
     eo = 6 * np.arange(m)[:, None] + np.arange(6)
     eo_cofactor = b.cofactor[eo[:, :, None], eo[:, None, :]]
-    angle_std = _angle_std(np.asarray(R, dtype=float), eo_cofactor, project.angle_convention)
+    angle_std = np.sqrt(np.diagonal(angle_covariance(np.asarray(R, dtype=float), eo_cofactor[:, 3:, 3:],
+                                                     project.angle_convention), axis1=-2, axis2=-1))
     predicted_image = np.concatenate([np.sqrt(np.diagonal(eo_cofactor, axis1=-2, axis2=-1))[:, :3],
                                       np.degrees(angle_std) if project.degrees else angle_std], axis=-1)
     predicted_point = np.sqrt(np.clip(np.diagonal(b.adjustment.point_cofactor, axis1=-2, axis2=-1), 0, None))
