@@ -859,21 +859,23 @@ def adjust_project(project, options=None, progress=None):
                                  "adjustment (not measured in two oriented images)")
             datum_points = tuple(used_ids.index(p) for p in project.datum.points)
     start_R, start_C, start_X = orientation.R[images], orientation.centers[images], orientation.points[pts]
+
+    def observations(kept):
+        return Observations(rows[kept, 0], rows[kept, 1], obs_xy[kept], obs_sigma[kept])
+
     if kind == "inner-15":  # the general bundle in the 11 DLT parameters of every image (Okamoto)
         camera_names = [f"{image_names[i]} (DLT)" for i in images]
         image_camera = tuple(range(len(images)))
         start_L = _dlt_parameters(start_R, start_C, [orientation.cameras[i] for i in images])
 
         def bundle(kept):
-            obs = Observations(rows[kept, 0], rows[kept, 1], obs_xy[kept], obs_sigma[kept])
-            return ProjectiveResult.of(solve(DLTCameras(), start_L, start_X, obs,
+            return ProjectiveResult.of(solve(DLTCameras(), start_L, start_X, observations(kept),
                                              datum=projective(points=datum_points), options=options))
     else:
         camera_names = [project.cameras[c].name for c in used_cameras]
 
         def bundle(kept):
-            obs = Observations(rows[kept, 0], rows[kept, 1], obs_xy[kept], obs_sigma[kept])
-            network = MetricNetwork(obs, image_camera, cameras, free=free, control=network_control, datum=kind,
+            network = MetricNetwork(observations(kept), image_camera, cameras, free=free, control=network_control, datum=kind,
                                     datum_points=datum_points)
             return metric_bundle(network, start_R, start_C, start_X, options, progress=iteration)
 
