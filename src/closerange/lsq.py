@@ -36,6 +36,7 @@ from typing import Protocol
 
 import numpy as np
 
+from ._util.checks import in_problem
 from .exceptions import DatumDefectError, InputError
 
 __all__ = ["Options", "Model", "Adjustment", "Estimate", "adjust", "redundancy_sigma0", "checked_options", "in_problem",
@@ -84,12 +85,6 @@ def checked_options(options):
     return options
 
 
-def in_problem(flat, batch):
-    """``" in problem i"`` (or ``(i, j)``) for a flat index into a batch shape; ``""`` without a batch."""
-    if not batch:
-        return ""
-    index = tuple(int(i) for i in np.unravel_index(flat, batch))
-    return f" in problem {index[0] if len(index) == 1 else index}"
 
 
 class Model(Protocol):

@@ -502,7 +502,7 @@ def test_a_batch_of_cameras_gives_the_per_problem_results(kernel):
 
 
 def test_spread_of_point_sets_is_their_svd():
-    from closerange._checks import spread
+    from closerange._util.checks import spread
 
     rng = np.random.default_rng(31)
     sets = rng.normal(size=(6, 20, 3)) * [10.0, 3.0, 0.5]

@@ -1,1 +1,1 @@
-"""Utilities below every layer: thread limits, optional dependencies."""
+"""Utilities below every layer: argument checks, thread limits, optional dependencies."""

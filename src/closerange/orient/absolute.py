@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._checks import points, spread
+from .._util.checks import points, spread
 from ..exceptions import DegenerateGeometryError, InputError
 from ..lsq import Estimate, adjust, checked_options, deferred, in_problem
 from ..rotation import angles_jacobian, orthogonality, to_angles

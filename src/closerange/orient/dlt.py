@@ -51,7 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import lsq
-from .._checks import points
+from .._util.checks import points
 from ..lsq import in_problem
 from ..camera import Brown, Camera
 from ..exceptions import DegenerateGeometryError, InputError

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._checks import points
+from .._util.checks import points
 from ..camera import Camera
 from ..exceptions import DegenerateGeometryError, InputError
 from ..rotation import cross, orthonormalize

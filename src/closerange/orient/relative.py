@@ -76,7 +76,7 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-from .._checks import points
+from .._util.checks import points
 from ..camera import Camera
 from ..exceptions import DatumDefectError, DegenerateGeometryError, InputError
 from ..lsq import Estimate, adjust, checked_options, deferred, in_problem

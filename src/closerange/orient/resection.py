@@ -62,7 +62,7 @@ import numpy as np
 from .. import lsq, rotation
 from ..camera import Camera, collinearity
 from ..exceptions import DatumDefectError, DegenerateGeometryError, InputError
-from .._checks import points, spread
+from .._util.checks import points, spread
 from . import _kernels
 from ._minimal import p3p, per_problem, ranked_distinct
 from .dlt import homogeneous_dlt

@@ -3,8 +3,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from .exceptions import InputError
-from .lsq import in_problem
+from ..exceptions import InputError
+
+
+def in_problem(flat, batch):
+    """``" in problem i"`` (or ``(i, j)``) for a flat index into a batch shape; ``""`` without a batch."""
+    if not batch:
+        return ""
+    index = tuple(int(i) for i in np.unravel_index(flat, batch))
+    return f" in problem {index[0] if len(index) == 1 else index}"
 
 
 def points(value, name, width):
