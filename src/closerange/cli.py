@@ -12,6 +12,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
+from .apps.calibrate import DEFAULT_PARAMETERS
 from .exceptions import CloserangeError, InputError
 
 app = typer.Typer(help="Rigorous analytical photogrammetry with big rotation angles.", no_args_is_help=True,
@@ -111,7 +112,8 @@ def demo_house(
 ):
     """Lu Jue's case study: the house, 4 oblique images, 3 control points."""
     from .report.plots import check_point_errors
-    from .simulate.house import EDGES, study
+    from .apps.house import study
+    from .simulate.house import EDGES
 
     try:
         result = study(noise_mm=noise, seed=seed)
@@ -197,7 +199,7 @@ def adjust(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
     from .io.project import load_project
-    from .io.results import check_output_folder, write_results
+    from .report.results import check_output_folder, write_results
     from .pipeline import adjust_project, adjust_projects
 
     if len(projects) > 1:
@@ -224,14 +226,14 @@ def adjust(
             try:
                 if figures is None:
                     raise InputError(reason)
-                write_results(figures, out / name, loaded[name].files)
+                write_results(figures.to_dict(), out / name, loaded[name].files)
             except CloserangeError as error:
                 reasons[name] = str(error)
                 continue
-            codes.append(EXIT_CODES[figures["run"]["status"]])
-            console.print(f"{escape(name)}: sigma0 {figures['run']['sigma0']:.4g}, "
-                          f"{len(figures['images'])} images, {len(figures['failed_images'])} not oriented, "
-                          f"{figures['run']['status']}: {out / name}", highlight=False)
+            codes.append(EXIT_CODES[figures.run.status])
+            console.print(f"{escape(name)}: sigma0 {figures.run.sigma0:.4g}, "
+                          f"{len(figures.images)} images, {len(figures.failed_images)} not oriented, "
+                          f"{figures.run.status}: {out / name}", highlight=False)
         bad = [f"{name}: {reasons[name]}" for name in names if name in reasons]
         if bad:
             _fail(f"{len(bad)} of {len(names)} projects could not be adjusted: " + "; ".join(bad))
@@ -244,12 +246,12 @@ def adjust(
             task = bar.add_task("loading", total=None)
             result = adjust_project(loaded, progress=lambda step: bar.update(task, description=step))
             bar.update(task, description="writing results")
-            paths = write_results(result.statistics(), out, loaded.files)
+            paths = write_results(result.statistics().to_dict(), out, loaded.files)
     except CloserangeError as error:
         _fail(error)
     console.print(result.summary(), markup=False, highlight=False, soft_wrap=True)
     console.print(f"results: {', '.join(str(p) for p in paths)}")
-    failed = result.statistics()["failed_images"]
+    failed = result.statistics().failed_images
     if failed:
         console.print(f"[bold yellow]{len(failed)} image(s) not oriented:[/] "
                       + escape("; ".join(f"{f['image']}: {f['reason']}" for f in failed)), highlight=False)
@@ -292,8 +294,8 @@ def montecarlo_command(
 
     from .io.files import replace_folder
     from .io.project import load_project
-    from .io.results import check_output_folder
-    from .simulate.montecarlo import montecarlo
+    from .report.results import check_output_folder
+    from .apps.montecarlo import montecarlo
 
     try:
         loaded = load_project(project)
@@ -371,7 +373,7 @@ def design(
                                                                 "weak images) out and write the design anyway."),
 ):
     """Plan a camera network and predict its precision from the normal equations (no noise drawn)."""
-    from .simulate.design import format_from_option, object_from_option, plan_network, preanalysis, write_design
+    from .apps.design import format_from_option, object_from_option, plan_network, preanalysis, write_design
 
     try:
         network = plan_network(kind, images=images, rings=rings, points=points, f=f,
@@ -518,7 +520,7 @@ def compare(
     from .apps.photomodeler import compare_with_photomodeler
     from .io.photomodeler import read_photomodeler
     from .io.project import load_project
-    from .io.results import check_output_folder, write_results
+    from .report.results import check_output_folder, write_results
     from .pipeline import adjust_project
 
     try:
@@ -530,19 +532,20 @@ def compare(
             result = adjust_project(loaded)
         comparison = compare_with_photomodeler(result, exported)
         if out is not None:
-            write_results(result.statistics(), out, loaded.files + (export,))
+            write_results(result.statistics().to_dict(), out, loaded.files + (export,))
     except CloserangeError as error:
         _fail(error)
-    run = result.statistics()["run"]
-    console.print(f"closerange: sigma0 {run['sigma0']:.6g}, redundancy {run['redundancy']}, {run['status']}",
+    run = result.statistics().run
+    console.print(f"closerange: sigma0 {run.sigma0:.6g}, redundancy {run.redundancy}, {run.status}",
                   highlight=False)
     console.print(comparison.summary(), markup=False, highlight=False, soft_wrap=True)
 
 
 # --- from photographs: closerange measure and calibrate (closerange.apps.measure, .calibrate) ---------------------
 _TARGET_HELP = ("charuco:COLSxROWS:SQUARE:MARKER:DICT (e.g. charuco:9x7:20:15:4X4_50), "
-                "aruco:COLSxROWS:MARKER:SEPARATION:DICT, chessboard:COLSxROWS:SQUARE or "
-                "circles:COLSxROWS:SPACING[:asymmetric]")
+                "aruco:COLSxROWS:MARKER:SEPARATION:DICT, chessboard:COLSxROWS:SQUARE, "
+                "circles:COLSxROWS:SPACING[:asymmetric] or pmgrid:COLSxROWS:SPACING (PhotoModeler's calibration "
+                "grid, e.g. pmgrid:10x10:1/7)")
 _PIXEL_SIZE = typer.Option(None, "--pixel-size", help="mm per pixel (default: the EXIF).")
 _FOCAL = typer.Option(None, "--focal", help="Nominal focal length, mm (default: the EXIF).")
 _SENSOR_WIDTH = typer.Option(None, "--sensor-width", help="Sensor width, mm, instead of --pixel-size.")
@@ -568,20 +571,37 @@ def _measured(images, target, pixel_size, focal, sensor_width):
 def measure_command(
     images: List[Path] = typer.Argument(..., help="The photographs (any format OpenCV reads)."),
     project: Path = typer.Argument(..., help="Folder to write the project into."),
-    target: str = typer.Option(..., "--target", help=_TARGET_HELP),
+    target: List[str] = typer.Option(..., "--target", help=_TARGET_HELP + "; more than once: several ChArUco or "
+                                     "ArUco boards with markers of different sizes in one scene, each point id "
+                                     "prefixed by its board's number (1:0, 2:17; with --free-network)"),
     pixel_size: Optional[float] = _PIXEL_SIZE,
     focal: Optional[float] = _FOCAL,
     sensor_width: Optional[float] = _SENSOR_WIDTH,
     calibrate: str = typer.Option("", "--calibrate", help="Camera parameters the project calibrates, e.g. "
                                                           "f,x0,y0,k1,k2,p1,p2 (default: none)."),
+    free_network: bool = typer.Option(False, "--free-network", "--free", help="A free network: the board's points "
+                                      "as tie points without coordinates, datum inner-7, the board's two diagonals "
+                                      "as scale bars (distances.csv), instead of the board as fixed control."),
+    bar_sigma: Optional[float] = typer.Option(None, "--bar-sigma", help="With --free-network: each scale bar's "
+                                              "standard deviation in the target's unit, 0: fixed (default: 2e-4 of "
+                                              "its length, 0.05 mm over 250 mm)."),
 ):
     """Detect the targets in photographs, refine them to sub-pixel and write a project (image points in pixels
-    with the detector's standard deviations, the board's points as control)."""
+    with the detector's standard deviations, the board's points as control, or with --free-network as tie points
+    scaled by bars)."""
     from .apps.measure import write_measurement
 
     try:
+        if bar_sigma is not None and not free_network:
+            raise InputError("--bar-sigma is the standard deviation of the scale bars of --free-network: give both")
         measurement = _measured(images, target, pixel_size, focal, sensor_width)
-        folder = write_measurement(measurement, project, _parameters(calibrate))
+        folder = write_measurement(measurement, project, _parameters(calibrate), free_network, bar_sigma)
+        if free_network:
+            bars = measurement.scale_bars(bar_sigma)
+            console.print("free network, datum inner-7, scale bars (distances.csv): " + ", ".join(
+                f"{a}-{b} {d:.6g}" + (f" +- {s:.2g}" if np.isfinite(s) else " fixed")
+                for a, b, d, s in zip(bars.point1, bars.point2, bars.distance, bars.sigma)), markup=False,
+                highlight=False, soft_wrap=True)
     except CloserangeError as error:
         _fail(error)
     console.print(f"project: {folder}; next: closerange adjust {folder}", markup=False, highlight=False)
@@ -598,8 +618,10 @@ def calibrate_command(
     pixel_size: Optional[float] = _PIXEL_SIZE,
     focal: Optional[float] = _FOCAL,
     sensor_width: Optional[float] = _SENSOR_WIDTH,
-    parameters: str = typer.Option("f,x0,y0,k1,k2,p1,p2", "--parameters", help="The camera parameters to "
-                                   "calibrate, of f x0 y0 k1 k2 k3 p1 p2 b1 b2."),
+    parameters: str = typer.Option(",".join(DEFAULT_PARAMETERS), "--parameters", help="The camera parameters to "
+                                   "calibrate, of f x0 y0 k1 k2 k3 p1 p2 b1 b2 (the default: as many as OpenCV's "
+                                   "default model, fx fy cx cy k1 k2 p1 p2 k3; each distortion parameter's "
+                                   "significance is reported)."),
     weights: str = typer.Option("equal", "--weights", help="The points' standard deviations: equal (the median of "
                                                            "the detector's) or detector (each its own)."),
     snooping: bool = typer.Option(True, "--snooping/--no-snooping", help="Data snooping of the detections."),

@@ -41,8 +41,8 @@ import numpy as np
 from .exceptions import InputError
 
 __all__ = ["from_angles", "to_angles", "angle_names", "orthonormalize", "angles_jacobian", "angle_covariance",
-           "angles_increment_jacobian", "orthogonality", "exp_so3", "log_so3", "from_quaternion", "to_quaternion",
-           "CONVENTIONS"]
+           "angles_increment_jacobian", "orthogonality", "cross", "exp_so3", "log_so3", "from_quaternion",
+           "to_quaternion", "CONVENTIONS"]
 
 
 def _rphi(a):
@@ -323,12 +323,34 @@ def orthogonality(R):
     (True, 6)
     """
     R = np.asarray(R, dtype=float)
-    W = np.stack([np.einsum("...i,...i->...", R[..., :, j], R[..., :, k]) - (j == k) for j, k in _PAIRS], axis=-1)
-    C = np.zeros(R.shape[:-2] + (6, 3, 3))
-    for row, (j, k) in enumerate(_PAIRS):  # d (col_j . col_k) / d R[i, l] = delta_lj R[i, k] + delta_lk R[i, j]
-        C[..., row, :, j] += R[..., :, k]
-        C[..., row, :, k] += R[..., :, j]
-    return W, C.reshape(R.shape[:-2] + (6, 9))
+    W = np.einsum("...ij,...ik->...jk", R, R)[..., _ROWS, _COLS] - _IDENTITY6  # R^T R
+    return W, (R[..., None, :, :] @ _ORTHOGONALITY).reshape(R.shape[:-2] + (6, 9))
+
+
+_ROWS, _COLS = np.array(_PAIRS).T
+_IDENTITY6 = (_ROWS == _COLS).astype(float)
+# d (col_j . col_k) / d R[i, l] = delta_lj R[i, k] + delta_lk R[i, j] = sum_m R[i, m] S[m, l]
+# with S = e_k e_j^T + e_j e_k^T: one constant (6, 3, 3) factor per condition
+_ORTHOGONALITY = np.zeros((6, 3, 3))
+for _row, (_j, _k) in enumerate(_PAIRS):
+    _ORTHOGONALITY[_row, _k, _j] += 1.0
+    _ORTHOGONALITY[_row, _j, _k] += 1.0
+
+
+def cross(a, b):
+    """``a x b`` along the last axis (..., 3), broadcast; the formula of :func:`numpy.cross` (equal to the
+    last bit) with a third of its overhead, for the small arrays of the orientation steps.
+
+    Examples
+    --------
+    >>> cross(np.array([1.0, 0, 0]), np.array([0.0, 1, 0])).tolist()
+    [0.0, 0.0, 1.0]
+    """
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return a[..., _NEXT] * b[..., _AFTER] - a[..., _AFTER] * b[..., _NEXT]
+
+
+_NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])
 
 
 def exp_so3(rotvec):

@@ -85,8 +85,8 @@ import numpy as np
 from .. import rotation
 from ..exceptions import InputError
 from .colmap_convert import (_array, _forward, _positive, camera_from_closerange,
-                             camera_to_closerange, image_to_pixels, pixels_to_image, pose_from_closerange,
-                             pose_to_closerange)
+                             camera_to_closerange, forward_distortion, image_to_pixels, pixels_to_image,
+                             pose_from_closerange, pose_to_closerange)
 from .colmap_model import CAMERA_MODELS, ColmapCamera, ColmapImage, ColmapModel, _first_repeat, _lookup
 from .colmap_text import read_colmap, write_colmap
 from .project import CameraSpec, DatumSpec, ImagePointTable, ImageSpec, ObjectPointTable, Project
@@ -94,7 +94,8 @@ from .project import CameraSpec, DatumSpec, ImagePointTable, ImageSpec, ObjectPo
 __all__ = [
     "CAMERA_MODELS", "ColmapCamera", "ColmapImage", "ColmapModel", "read_colmap", "write_colmap",
     "pose_to_closerange", "pose_from_closerange", "pixels_to_image", "image_to_pixels",
-    "camera_to_closerange", "camera_from_closerange", "colmap_to_project", "update_colmap", "results_to_colmap",
+    "camera_to_closerange", "camera_from_closerange", "forward_distortion", "colmap_to_project", "update_colmap",
+    "results_to_colmap",
 ]
 
 

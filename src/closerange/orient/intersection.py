@@ -34,7 +34,7 @@ import numpy as np
 
 from ..camera import Camera, collinearity
 from ..exceptions import DegenerateGeometryError, InputError
-from ..lsq import Estimate, adjust, checked_options
+from ..lsq import Estimate, adjust, checked_options, deferred
 
 __all__ = ["Point", "IntersectionModel", "linear_intersection", "intersect_rays", "refine_point", "intersect"]
 
@@ -365,7 +365,7 @@ def _refine(data, xyz0, options):
     return Point(
         xyz=adj.x + data["reference"], cov=adj.cov, cofactor=adj.cofactor, sigma0=adj.sigma0,
         residuals=residuals, iterations=adj.iterations, converged=adj.converged,
-        termination=adj.termination, adjustment=adj,
+        termination=deferred(lambda: adj.termination), adjustment=adj,
     )
 
 
@@ -392,6 +392,8 @@ def _validate(xy, R, centers, cameras, sigma, observed):
         cameras = [cameras] * m
     elif not (hasattr(cameras, "__len__") and len(cameras) == m and all(isinstance(c, Camera) for c in cameras)):
         raise InputError(f"cameras must be a closerange.Camera or a sequence of {m} Camera, one per image")
+    if any(c.shape != () for c in cameras):
+        raise InputError("cameras must be single cameras (one per image), not batches of cameras")
     for name, bad in (("R", ~np.isfinite(R).all(axis=(-2, -1))), ("centers", ~np.isfinite(centers).all(axis=-1))):
         if bad.any():
             raise InputError(f"{name} contains NaN or infinite values for image {np.flatnonzero(bad)[0] % m}")

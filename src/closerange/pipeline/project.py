@@ -18,7 +18,7 @@ from ..rotation import from_angles
 from ..exceptions import CloserangeError, InputError
 from .general import ProjectiveResult, dlt_parameters
 from .network import ImagePoints, NetworkOrientation, _listed, orient_network
-from .statistics import figures_of
+from .statistics import ProjectStatistics, project_statistics
 
 __all__ = ["ProjectResult", "adjust_project", "adjust_projects"]
 
@@ -32,8 +32,9 @@ class ProjectResult:
     adjustment, after data snooping), ``snooping``
     (:class:`closerange.bundle.stats.Snooping`), ``images`` and ``points``:
     the project's image names and point ids that took part (the bundle's
-    order). :meth:`statistics` is the ``result.json`` figure set that the
-    CSV files and the HTML report render.
+    order). :meth:`statistics` is the typed figure set
+    (:class:`closerange.pipeline.statistics.ProjectStatistics`), whose ``to_dict()`` is ``result.json``, which
+    the CSV files and the HTML report render.
     """
 
     project: object
@@ -42,7 +43,7 @@ class ProjectResult:
     snooping: object
     images: tuple
     points: tuple
-    figures: dict
+    figures: ProjectStatistics
 
     def statistics(self):
         return self.figures
@@ -52,20 +53,20 @@ class ProjectResult:
         """``"ok"``: every image oriented, the bundle converged, nothing flagged; ``"flagged"``: a usable
         result with images not oriented or check points beyond their precision; ``"not converged"``: the
         bundle did not converge, the results are not usable."""
-        return self.figures["run"]["status"]
+        return self.figures.run.status
 
     def summary(self):
         f = self.figures
-        run = f["run"]
-        lines = [f"closerange adjust: project {f['project']}", "", self.orientation.summary(), "",
+        run = f.run
+        lines = [f"closerange adjust: project {f.project}", "", self.orientation.summary(), "",
                  self.bundle.summary(), "", self.snooping.summary()]
-        if f["check_rmse"] is not None:
+        if f.check_rmse is not None:
             lines.append("check points (adjusted - given), RMS X Y Z: " + " ".join(
-                f"{v:.4g}" for v in f["check_rmse"]) + f" {f['object_units']}")
-        lines += [f"warning: {w}" for w in f["warnings"]]
-        lines += [f"note: {n}" for n in f["notes"]]
-        lines.append(f"sigma0 {run['sigma0']:.4g}, redundancy {run['redundancy']}, "
-                     f"{'converged' if run['converged'] else 'NOT converged: the results are not usable'}")
+                f"{v:.4g}" for v in f.check_rmse) + f" {f.object_units}")
+        lines += [f"warning: {w}" for w in f.warnings]
+        lines += [f"note: {n}" for n in f.notes]
+        lines.append(f"sigma0 {run.sigma0:.4g}, redundancy {run.redundancy}, "
+                     f"{'converged' if run.converged else 'NOT converged: the results are not usable'}")
         return "\n".join(lines)
 
 
@@ -174,7 +175,7 @@ def adjust_project(project, options=None, progress=None):
     snooping = data_snooping(adjust, len(setup.rows), alpha=alpha, test=test, names=setup.label,
                              max_rejections=0 if off else None, off=off)
     result = final["result"]
-    figures = figures_of(project, orientation, setup, result, snooping, removed, alpha)
+    figures = project_statistics(project, orientation, setup, result, snooping, removed, alpha)
     return ProjectResult(project, orientation, result, snooping, setup.images_used, setup.used_ids, figures)
 
 
@@ -265,21 +266,8 @@ class _BundleSetup:
     def of(cls, project, data, orientation, options):
         images = np.flatnonzero(orientation.oriented)
         seen = np.isfinite(data.xy[images, :, 0])
-        rays = seen.sum(axis=0)
-        ids = np.array(data.point_ids, dtype=object)
-        weighted = np.array([data.role.get(p) == "control" and bool(np.isfinite(data.given_sigma[p]).all())
-                             for p in data.point_ids], dtype=bool)
-        started = np.isfinite(orientation.points[:, 0])
-        front = _in_front(orientation, images, seen)
-        usable = ((rays >= 2) | (weighted & (rays >= 1))) & started & front
         warnings = list(getattr(project, "warnings", ()))
-        why = {item["point"]: item["reason"] for item in orientation.left_out}
-        for p in np.flatnonzero(~usable & (rays > 0)):
-            reason = ("it lies behind one of its images at the approximations" if started[p] and not front[p] else
-                      why.get(ids[p], "it has no start value") if rays[p] >= 2 or weighted[p] else
-                      f"it is measured in {rays[p]} oriented image")
-            warnings.append(f"point {ids[p]} is left out of the adjustment: {reason}")
-        pts = np.flatnonzero(usable)
+        pts, weighted = _taking_part(data, orientation, images, seen, warnings)
         rows = np.argwhere(seen[:, pts])
         used_ids = tuple(data.point_ids[p] for p in pts)
         position = {p: i for i, p in enumerate(used_ids)}
@@ -287,43 +275,8 @@ class _BundleSetup:
         image_camera = [camera_names.index(project.images[i].camera) for i in images]
         used_cameras = sorted(set(image_camera))
         image_camera = tuple(used_cameras.index(c) for c in image_camera)
-        role = data.role
-        compared = [p for p in used_ids if role.get(p) == "check"]
-        ctrl = [p for p in used_ids if role.get(p) == "control"]
+        control, compared, datum_points = _datum(project, data, orientation, used_ids, position, warnings)
         kind = project.datum.kind
-        control = datum_points = None
-        if kind == "control":
-            has_sigma = [bool(np.isfinite(data.given_sigma[p]).all()) for p in ctrl]
-            if any(has_sigma) and not all(has_sigma):
-                bare = ", ".join(p for p, s in zip(ctrl, has_sigma) if not s)
-                raise InputError(f"project {project.name}: control points {bare} have no standard deviations "
-                                 "while others do: give all or none (none: fixed)")
-            mode = "weighted" if ctrl and all(has_sigma) else "fixed"
-            control = Control(np.array([position[p] for p in ctrl], dtype=np.int64),
-                              np.array([data.given[p] for p in ctrl]).reshape(-1, 3), mode=mode,
-                              sigma=np.array([data.given_sigma[p] for p in ctrl]) if mode == "weighted" else None
-                              ) if ctrl else None  # none: the observed centres give the datum
-        elif kind == "minimal":
-            if len(ctrl) < 3:
-                raise InputError(f"project {project.name}: datum 'minimal' needs 3 control points in the oriented "
-                                 f"images, got {len(ctrl)}")
-            compared += ctrl[3:]
-            control = Control(np.array([position[p] for p in ctrl[:3]], dtype=np.int64),
-                              np.array([data.given[p] for p in ctrl[:3]]), mode="fixed",
-                              axes=np.array([[1, 1, 1], [1, 1, 1], [0, 0, 1]], bool))
-        else:
-            compared += ctrl
-            if orientation.frame != "object" and compared:  # an arbitrary frame: differences would mean nothing
-                warnings.append(f"check and control points ({_listed(compared)}) are not compared: datum "
-                                f'"{kind}" without 3 control points (or the images\' approximations) has no '
-                                "object frame")
-                compared = []
-            if project.datum.points is not None:
-                missing = [p for p in project.datum.points if p not in position]
-                if missing:
-                    raise InputError(f"project {project.name}: datum points {', '.join(missing)} are not in the "
-                                     "adjustment (not measured in two oriented images)")
-                datum_points = tuple(position[p] for p in project.datum.points)
         start = (orientation.R[images], orientation.centers[images], orientation.points[pts])
         distances = _distances(project, position, warnings) if kind != "inner-15" else None
         if distances is not None and orientation.frame != "object":  # a model frame: its scale from the bars
@@ -388,6 +341,68 @@ class _BundleSetup:
         point_cov = np.full(X.shape + (3,), np.nan)
         points[present], point_cov[present] = result.points, result.point_cov
         return dataclasses.replace(result, points=points, point_cov=point_cov)
+
+
+def _taking_part(data, orientation, images, seen, warnings):
+    """The points that take part (project indices): seen in two oriented images (a weighted control point: in
+    one), started and in front of their images; the others named in ``warnings``. Also (n,) whether each point
+    is weighted control."""
+    rays = seen.sum(axis=0)
+    ids = np.array(data.point_ids, dtype=object)
+    weighted = np.array([data.role.get(p) == "control" and bool(np.isfinite(data.given_sigma[p]).all())
+                         for p in data.point_ids], dtype=bool)
+    started = np.isfinite(orientation.points[:, 0])
+    front = _in_front(orientation, images, seen)
+    usable = ((rays >= 2) | (weighted & (rays >= 1))) & started & front
+    why = {item["point"]: item["reason"] for item in orientation.left_out}
+    for p in np.flatnonzero(~usable & (rays > 0)):
+        reason = ("it lies behind one of its images at the approximations" if started[p] and not front[p] else
+                  why.get(ids[p], "it has no start value") if rays[p] >= 2 or weighted[p] else
+                  f"it is measured in {rays[p]} oriented image")
+        warnings.append(f"point {ids[p]} is left out of the adjustment: {reason}")
+    return np.flatnonzero(usable), weighted
+
+
+def _datum(project, data, orientation, used_ids, position, warnings):
+    """The control of the bundle (``Control`` or None), the points compared afterwards and the datum points of
+    inner constraints (indices into ``used_ids``), by the project's datum kind."""
+    role, kind = data.role, project.datum.kind
+    compared = [p for p in used_ids if role.get(p) == "check"]
+    ctrl = [p for p in used_ids if role.get(p) == "control"]
+    control = datum_points = None
+    if kind == "control":
+        has_sigma = [bool(np.isfinite(data.given_sigma[p]).all()) for p in ctrl]
+        if any(has_sigma) and not all(has_sigma):
+            bare = ", ".join(p for p, s in zip(ctrl, has_sigma) if not s)
+            raise InputError(f"project {project.name}: control points {bare} have no standard deviations "
+                             "while others do: give all or none (none: fixed)")
+        mode = "weighted" if ctrl and all(has_sigma) else "fixed"
+        control = Control(np.array([position[p] for p in ctrl], dtype=np.int64),
+                          np.array([data.given[p] for p in ctrl]).reshape(-1, 3), mode=mode,
+                          sigma=np.array([data.given_sigma[p] for p in ctrl]) if mode == "weighted" else None
+                          ) if ctrl else None  # none: the observed centres give the datum
+    elif kind == "minimal":
+        if len(ctrl) < 3:
+            raise InputError(f"project {project.name}: datum 'minimal' needs 3 control points in the oriented "
+                             f"images, got {len(ctrl)}")
+        compared += ctrl[3:]
+        control = Control(np.array([position[p] for p in ctrl[:3]], dtype=np.int64),
+                          np.array([data.given[p] for p in ctrl[:3]]), mode="fixed",
+                          axes=np.array([[1, 1, 1], [1, 1, 1], [0, 0, 1]], bool))
+    else:
+        compared += ctrl
+        if orientation.frame != "object" and compared:  # an arbitrary frame: differences would mean nothing
+            warnings.append(f"check and control points ({_listed(compared)}) are not compared: datum "
+                            f'"{kind}" without 3 control points (or the images\' approximations) has no '
+                            "object frame")
+            compared = []
+        if project.datum.points is not None:
+            missing = [p for p in project.datum.points if p not in position]
+            if missing:
+                raise InputError(f"project {project.name}: datum points {', '.join(missing)} are not in the "
+                                 "adjustment (not measured in two oriented images)")
+            datum_points = tuple(position[p] for p in project.datum.points)
+    return control, compared, datum_points
 
 
 def _started_camera(camera, free, orientation, images):

@@ -2,7 +2,7 @@
 
 A :class:`Network` is the truth of a simulation: object points (with the
 normal of the surface they lie on, for visibility), images (rotation image ->
-object and perspective centre, DESIGN.md conventions), one camera with its
+object and perspective centre, docs/CONVENTIONS.md conventions), one camera with its
 format, and the roles of the points. :meth:`Network.image_points` draws
 measurements; :meth:`Network.project` turns them into a
 :class:`closerange.io.project.Project` that ``closerange adjust`` solves.
@@ -16,7 +16,7 @@ for a convex object).
 The object (:class:`SurveyObject`) is a box (:func:`box_object`: random
 points on its four walls and roof), a facade (:func:`facade_object`: a wall
 with relief) or any points (:func:`points_object`, e.g. read from a CSV file
-by :func:`closerange.simulate.design.load_object`). Three networks are
+by :func:`closerange.apps.design.load_object`). Three networks are
 planned around it, every image rolled by a random angle (kappa up to 180
 degrees, so "big rotations" are the rule, not the exception):
 
