@@ -4,7 +4,9 @@ The same expressions as the numpy path of :meth:`closerange.bundle.bal.SnavelyMo
 docstring gives the formulas), observation by observation, without the per-observation temporaries (equal to
 rounding, which the tests check). Used where :class:`~closerange.bundle.bal.SnavelyModel` is made with
 ``compiled=True`` (:func:`closerange.bundle.bal.solve_bal`: where the solver's kernels are compiled too).
-Cached on disk (``cache=True``); importing this module imports numba.
+The outputs are
+arrays of the caller's, kept from one call to the next (fresh pages cost a page fault each). Cached on disk
+(``cache=True``); importing this module imports numba.
 """
 from __future__ import annotations
 
@@ -28,9 +30,9 @@ def _projection(cam, X):
 
 
 @numba.njit(cache=True)
-def residuals(cams, camera, X, xy):
-    """v (k, 2) = predicted - observed; ``cams`` (m, 15): each camera's R (row by row), t, f, k1, k2."""
-    v = np.empty((X.shape[0], 2))
+def residuals(cams, camera, X, xy, v):
+    """v (k, 2) = predicted - observed, into ``v``; ``cams`` (m, 15): each camera's R (row by row), t, f, k1,
+    k2."""
     for o in range(X.shape[0]):
         cam = cams[camera[o]]
         _, _, _, _, px, py, _, d = _projection(cam, X[o])
@@ -40,10 +42,10 @@ def residuals(cams, camera, X, xy):
 
 
 @numba.njit(cache=True)
-def jacobians(cams, camera, X, xy):
-    """v (k, 2) and its Jacobians with respect to the camera increment (k, 2, 9) and the point (k, 2, 3)."""
+def jacobians(cams, camera, X, xy, v, Jc, Jp):
+    """v (k, 2) and its Jacobians with respect to the camera increment (k, 2, 9) and the point (k, 2, 3), into
+    ``v``, ``Jc``, ``Jp``."""
     k = X.shape[0]
-    v, Jc, Jp = np.empty((k, 2)), np.empty((k, 2, 9)), np.empty((k, 2, 3))
     G = np.empty((2, 3))
     for o in range(k):
         cam = cams[camera[o]]

@@ -15,7 +15,8 @@ rounding, which the tests check), without the per-observation temporaries:
 * :func:`coupling`: ``sum_o E_o^T dx_c`` per point, for the back-substitution.
 
 Used on a single problem when numba is installed (``Options.kernel``;
-:func:`closerange.bundle.schur.compiled_kernels` says when). Compiled once and
+:func:`closerange.bundle.schur.compiled_kernels` says when), into arrays kept from one iteration to the
+next (:func:`closerange.bundle.schur.kept`). Compiled once and
 cached on disk (``cache=True``); importing this module imports numba.
 """
 from __future__ import annotations
@@ -27,15 +28,15 @@ __all__ = ["normal_blocks", "reduce_runs", "reduce_any", "coupling"]
 
 
 @numba.njit(cache=True)
-def normal_blocks(Jc, Jp, w, l, group, point, n_groups, n_points):
-    """U (g, q, q), J_c^T W l per group (g, q), N_pp (n, 3, 3), b_p (n, 3), E (k, q, 3) from the Jacobians
-    Jc (k, 2, q), Jp (k, 2, 3), the weights w (k, 2) and l = -v (k, 2)."""
+def normal_blocks(Jc, Jp, w, l, group, point, U, b_g, N, b_p, E):
+    """U (g, q, q), J_c^T W l per group (g, q), N_pp (n, 3, 3), b_p (n, 3), E (k, q, 3) into these arrays (any
+    values on entry) from the Jacobians Jc (k, 2, q), Jp (k, 2, 3), the weights w (k, 2) and l = -v (k, 2)."""
     k, q = Jc.shape[0], Jc.shape[2]
-    U = np.zeros((n_groups, q, q))
-    b_g = np.zeros((n_groups, q))
-    N = np.zeros((n_points, 3, 3))
-    b_p = np.zeros((n_points, 3))
-    E = np.empty((k, q, 3))
+    n_groups = U.shape[0]
+    U[:] = 0.0
+    b_g[:] = 0.0
+    N[:] = 0.0
+    b_p[:] = 0.0
     for o in range(k):
         g, i = group[o], point[o]
         w0, w1, l0, l1 = w[o, 0], w[o, 1], l[o, 0], l[o, 1]

@@ -33,7 +33,7 @@ import numpy as np
 from ..exceptions import InputError
 from ..io import bal as bal_io
 from ..rotation import exp_so3, log_so3
-from .schur import use_compiled
+from .schur import kept, use_compiled
 from .solver import BundleResult, Observations, Options, checked_options, solve_blocks
 
 __all__ = ["SnavelyModel", "BALResult", "solve_bal", "BAL_OPTIONS"]
@@ -58,7 +58,9 @@ class SnavelyModel:
     m : int
         The number of cameras.
     compiled : bool
-        A single problem's residuals by the compiled kernels of :mod:`._bal_kernels` (numba).
+        A single problem's residuals by the compiled kernels of :mod:`._bal_kernels` (numba), into arrays the
+        model keeps: the arrays a call returns are overwritten by its next call of the same kind (with or
+        without Jacobians).
     """
 
     title = "Snavely's camera (BAL): rotation, translation, f, k1, k2 per camera"
@@ -70,7 +72,7 @@ class SnavelyModel:
         self.image_of = self.camera
         self.image_columns = 9 * np.arange(m)[:, None] + np.arange(9)
         self.names = tuple(f"{name}[{j}]" for j in range(m) for name in NAMES)
-        self.compiled = None
+        self.compiled, self.kept = None, {}
         if compiled:
             from . import _bal_kernels
             self.compiled = _bal_kernels
@@ -79,9 +81,13 @@ class SnavelyModel:
         R, t, intrinsics = state
         if self.compiled is not None and len(R) == 1:
             cams = np.concatenate([R[0].reshape(self.m, 9), t[0], intrinsics[0]], axis=-1)
-            kernel = self.compiled.jacobians if jacobians else self.compiled.residuals
-            out = kernel(cams, self.camera, np.ascontiguousarray(points[0]), np.ascontiguousarray(self.xy[0]))
-            return tuple(a[None] for a in out) if jacobians else out[None]
+            k, c = len(self.camera), np.ascontiguousarray
+            args = (cams, self.camera, c(points[0]), c(self.xy[0]))
+            if not jacobians:
+                return self.compiled.residuals(*args, kept(self.kept, "v", (k, 2)))[None]
+            out = self.compiled.jacobians(*args, kept(self.kept, "Jv", (k, 2)), kept(self.kept, "Jc", (k, 2, 9)),
+                                          kept(self.kept, "Jp", (k, 2, 3)))
+            return tuple(a[None] for a in out)
         return self._residuals(state, points, jacobians)
 
     def _residuals(self, state, points, jacobians):

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .schur import _accumulate, _diag
+from .schur import _accumulate, _diag, kept
 
 
 @dataclass
@@ -119,9 +119,11 @@ def _blocks(net, Jc, Jp, w, l):
     (B, n, 3, 3) and ``b_p`` (B, n, 3) per point, ``E`` (B, k, q, 3) per observation."""
     g = len(net.group_cols)
     if net.kernels is not None:
-        c = np.ascontiguousarray
-        blocks = net.kernels.normal_blocks(c(Jc[0]), c(Jp[0]), c(w[0]), c(l[0]), net.group, net.pt, g, net.n)
-        return tuple(a[None] for a in blocks)
+        c, (k, q), ws = np.ascontiguousarray, Jc.shape[1::2], net.workspace
+        out = [kept(ws, name, shape) for name, shape in (("U", (g, q, q)), ("b_g", (g, q)), ("N_pp", (net.n, 3, 3)),
+                                                          ("b_p", (net.n, 3)), ("E", (k, q, 3)))]
+        net.kernels.normal_blocks(c(Jc[0]), c(Jp[0]), c(w[0]), c(l[0]), net.group, net.pt, *out)
+        return tuple(a[None] for a in out)
     JcwT = np.swapaxes(Jc * w[..., None], -1, -2)  # J_c^T W, (B, k, q, 2)
     JpwT = np.swapaxes(Jp * w[..., None], -1, -2)
     U = _accumulate(net.group, JcwT @ Jc, g, net.kept)

@@ -597,7 +597,7 @@ class _Problem:
         self.pair_group_second = self.group_cols[pair_groups % g]
         self.n_pair_groups = len(pair_groups)
         self.kept = {}  # the flat indices of the numpy path's sums (schur._accumulate)
-        self.buffers = None  # the compiled path's reduced matrix (schur._reduce_compiled)
+        self.workspace = {}  # the compiled path's arrays kept from one iteration to the next (schur.kept)
 
 
 def _groups(cols, image):

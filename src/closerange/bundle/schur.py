@@ -69,6 +69,16 @@ def _cholmod():
 _CHOLMOD = {}
 
 
+def kept(store, name, shape):
+    """The array ``store[name]`` of ``shape`` (float, its values left as they are), made where it is missing or
+    has another shape: the compiled path's arrays kept from one iteration to the next, since each fresh page
+    costs a page fault (a third of a new process's solve on ladybug, measured)."""
+    array = store.get(name)
+    if array is None or array.shape != shape:
+        array = store[name] = np.empty(shape)
+    return array
+
+
 def compiled_kernels(net):
     """:mod:`._schur_kernels` for this problem, or None for the numpy path (:func:`use_compiled`)."""
     if not use_compiled(net.options.kernel, net.B):
@@ -124,16 +134,15 @@ def _reduce_compiled(net, system, lam):
     c = np.ascontiguousarray
     args = (c(system.U[0]), net.group_cols, net.group, c(system.E[0]), c(system.N_pp[0]), float(lam[0]),
             c(system.b_p[0]), c(system.b_c[0]), net.point_order, net.point_starts, net.point_sequence, net.point_free)
-    if net.buffers is None:  # the reduced matrix and its blocks, kept from one iteration to the next
-        g, q = net.group_cols.shape
-        net.buffers = np.zeros((P + 1, P + 1)), np.zeros((g, g, q, q) if net.group_base is not None else 0)
-    else:
-        for buffer in net.buffers:
-            buffer.fill(0.0)
+    S = kept(net.workspace, "S", (P + 1, P + 1))  # the reduced matrix and its blocks
+    S.fill(0.0)
     if net.group_base is not None:
-        S, r, D_inv, bad = net.kernels.reduce_runs(*args, net.group_base, *net.buffers)
+        g, q = net.group_cols.shape
+        blocks = kept(net.workspace, "blocks", (g, g, q, q))
+        blocks.fill(0.0)
+        S, r, D_inv, bad = net.kernels.reduce_runs(*args, net.group_base, S, blocks)
     else:
-        S, r, D_inv, bad = net.kernels.reduce_any(*args, net.buffers[0])
+        S, r, D_inv, bad = net.kernels.reduce_any(*args, S)
     if bad >= 0:
         _undetermined(net, 0, bad)
     S, r_c, D_inv = S[None, :P, :P], r[None, :P], D_inv[None]
@@ -360,10 +369,11 @@ def _solver_name(net):
     return "dense Cholesky" if net.datum is None else "dense LU (bordered)"
 
 
-def _equilibrate(S):
+def _equilibrate(S, out=None):
+    """``D S D`` (into ``out`` if given) and the diagonal d of D, ``1 / sqrt(|S_ii|)``."""
     d = np.sqrt(np.abs(np.diagonal(S, axis1=-2, axis2=-1)))
     d = 1.0 / np.where(d > 0, d, 1.0)
-    M = S * d[:, :, None]
+    M = np.multiply(S, d[:, :, None], out=out)
     M *= d[:, None, :]
     return M, d
 
@@ -395,7 +405,7 @@ def _solve_reduced(S, r, net):
     """Solve the reduced (bordered) system: dense batched, or sparse (B = 1)."""
     if net.sparse:
         return _solve_sparse(S, r, net)
-    M, d = _equilibrate(S)
+    M, d = _equilibrate(S, kept(net.workspace, "M", S.shape) if net.kernels is not None else None)
     rhs = r * d
     try:
         if net.datum is None and net.B == 1:
