@@ -107,6 +107,7 @@ structure, other numbers); each problem stops on its own test.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -333,19 +334,11 @@ class _Network(_Problem):
             return self._iterate(model, state, start_time)
 
     def _iterate(self, model, state, start_time):
+        """The iteration (module docstring) from ``state`` and the approximate points, then the result."""
         options = self.options
         X = self.points.copy()
-        B = self.B
-        converged = np.zeros(B, dtype=bool)
-        stopped = np.zeros(B, dtype=bool)
-        iterations = np.zeros(B, dtype=int)
-        last = np.full(B, np.nan)
-        lm = options.method == "levenberg-marquardt"
-        lam = np.full(B, options.initial_damping if lm else 0.0)
-        nu = np.full(B, 2.0)
-        history = {key: [] for key in ("cost", "step", "accepted", "damping", "ratio", "gradient", "step_norm",
-                                       "precision", "time", "linear_time")}
-        reasons = np.full(B, "", dtype=object)
+        run = _Run(self.B, options)
+        history = run.history
         system = None
         start = (state, X)
         for _ in range(options.max_iterations):
@@ -354,107 +347,117 @@ class _Network(_Problem):
             if system is None:
                 system = normal_equations(self, model, state, X)
             history["cost"].append(system.vtpv)
-            active = ~(converged | stopped)
+            active = ~(run.converged | run.stopped)
             gradient = np.maximum(np.abs(system.b_c).max(axis=1, initial=0.0),
                                   np.abs(system.b_p * self.free).max(axis=(1, 2), initial=0.0))
             if options.gradient_tolerance > 0:
                 small = active & (gradient <= options.gradient_tolerance)
-                reasons = np.where(small, _reason("gradient", gradient, options.gradient_tolerance), reasons)
-                converged |= small
+                run.converge(small, _reason("gradient", gradient, options.gradient_tolerance))
                 active &= ~small
             if not active.any():
                 history["cost"].pop()
                 break
             lin = time.perf_counter()
             try:
-                d_cam, d_pt = solve_step(self, system, lam)
+                d_cam, d_pt = solve_step(self, system, run.lam)
             except DatumDefectError as error:
                 if len(history["cost"]) < 2 or not self.regular(model, *start):  # singular at the start
                     raise
                 raise _became_singular(error, len(history["cost"])) from None
             linear_time = time.perf_counter() - lin
             finite = np.isfinite(d_cam).all(axis=1) & np.isfinite(d_pt).all(axis=(1, 2))
-            stopped |= active & ~finite
+            run.stopped |= active & ~finite
             active &= finite
             d_cam = np.where(active[:, None], d_cam, 0.0)
             d_pt = np.where(active[:, None, None], d_pt, 0.0)
-            trial_state, trial_X = model.retract(state, d_cam), X + d_pt
-            step = self.scaled_step(system, d_cam, d_pt)
-            step_norm = np.sqrt(np.sum(d_cam**2, axis=1) + np.sum(d_pt**2, axis=(1, 2)))
-            precision = self.step_precision(system, d_cam, d_pt, lam)
-            ratio = np.full(B, np.nan)
-            if lm:
-                with np.errstate(all="ignore"):
-                    trial_cost = cost_at(self, model, trial_state, trial_X)
-                    predicted = self.predicted_decrease(system, d_cam, d_pt, lam)
-                    ratio = (system.cost - trial_cost) / predicted
-                # a change within rounding of the cost (at the optimum) counts as a decrease
-                flat = np.abs(trial_cost - system.cost) <= _ROUNDING * np.abs(system.cost)
-                accept = active & np.isfinite(trial_cost) & ((ratio > _MIN_RELATIVE_DECREASE) | flat)
-                shortened = np.zeros(B, dtype=bool)
-                if options.backtracking and not accept.all():
-                    alpha, shortened, short_cost, short_ratio = self.backtrack(
-                        model, state, X, system, d_cam, d_pt, precision, active & ~accept)
-                    d_cam, d_pt = alpha[:, None] * d_cam, alpha[:, None, None] * d_pt
-                    trial_state, trial_X = model.retract(state, d_cam), X + d_pt
-                    trial_cost = np.where(shortened, short_cost, trial_cost)
-                    ratio = np.where(shortened, short_ratio, ratio)
-                good = np.clip(1.0 - (2.0 * np.where(np.isfinite(ratio), ratio, 0.0) - 1.0) ** 3, 1.0 / 3.0, None)
-                lam = np.where(active, np.where(accept, lam * good, np.where(shortened, lam / 2.0, lam * nu)), lam)
-                nu = np.where(active, np.where(accept | shortened, 2.0, nu * 2.0), nu)
-                accept |= shortened
-            else:
-                accept = active
-                trial_cost = None
-            history["step"].append(np.where(active, step, np.nan))
-            history["accepted"].append(accept)
-            history["damping"].append(np.where(active, lam, np.nan))
-            history["ratio"].append(ratio)
+            trial = self._trial(model, state, X, system, d_cam, d_pt, active, run)
+            self._tests(run, model, state, X, system, active, trial)
             history["gradient"].append(gradient)
-            history["step_norm"].append(np.where(active, step_norm, np.nan))
-            history["precision"].append(np.where(active, precision, np.nan))
-            last = np.where(active, step, last)
-            iterations += active
-            new = active & (step <= options.step_tolerance)  # a step this small: converged, taken or not
-            reasons = np.where(new & ~converged, _reason("step", step, options.step_tolerance), reasons)
-            converged |= new
-            if options.precision_tolerance > 0:
-                limit = options.precision_tolerance * lsq.redundancy_sigma0(system.vtpv, *counts(self, system))[1]
-                small = active & ~converged & (precision <= limit)
-                reasons = np.where(small, _reason("precision", precision, limit), reasons)
-                converged |= small
-            if options.parameter_tolerance > 0:
-                size = np.sqrt(model.state_norm(state) ** 2 + np.sum(X**2, axis=(1, 2)))
-                limit = options.parameter_tolerance * (size + options.parameter_tolerance)
-                small = active & ~converged & (step_norm <= limit)
-                reasons = np.where(small, _reason("parameter", step_norm, limit), reasons)
-                converged |= small
-            if lm and options.function_tolerance > 0:
-                change = np.abs(system.cost - trial_cost) / np.where(system.cost > 0, system.cost, 1.0)
-                small = accept & ~converged & (change <= options.function_tolerance)
-                reasons = np.where(small, _reason("function", change, options.function_tolerance), reasons)
-                converged |= small
-            if accept.any():
-                state = _select(accept, trial_state, state)
-                X = np.where(accept[:, None, None], trial_X, X)
+            if trial.accept.any():
+                state = _select(trial.accept, trial.state, state)
+                X = np.where(trial.accept[:, None, None], trial.X, X)
                 system = None
             history["time"].append(time.perf_counter() - tic)
             history["linear_time"].append(linear_time)
             if self.progress is not None:
                 self.progress({"iteration": len(history["time"]), "cost": history["cost"][-1] / 2.0,
-                               "accepted": accept, "time_s": time.perf_counter() - start_time})
+                               "accepted": trial.accept, "time_s": time.perf_counter() - start_time})
+        return self._finish(model, state, X, system, run, start, start_time)
+
+    def _trial(self, model, state, X, system, d_cam, d_pt, active, run):
+        """The trial step of the active problems: its state, points, size figures and, for Levenberg-Marquardt,
+        its cost, gain ratio and acceptance by the trust region (backtracking first where it would be
+        rejected), the damping updated on ``run``."""
+        trial_state, trial_X = model.retract(state, d_cam), X + d_pt
+        step = self.scaled_step(system, d_cam, d_pt)
+        step_norm = np.sqrt(np.sum(d_cam**2, axis=1) + np.sum(d_pt**2, axis=(1, 2)))
+        precision = self.step_precision(system, d_cam, d_pt, run.lam)
+        ratio = np.full(self.B, np.nan)
+        if not run.lm:
+            return _Trial(trial_state, trial_X, active, None, ratio, step, step_norm, precision)
+        with np.errstate(all="ignore"):
+            trial_cost = cost_at(self, model, trial_state, trial_X)
+            predicted = self.predicted_decrease(system, d_cam, d_pt, run.lam)
+            ratio = (system.cost - trial_cost) / predicted
+        # a change within rounding of the cost (at the optimum) counts as a decrease
+        flat = np.abs(trial_cost - system.cost) <= _ROUNDING * np.abs(system.cost)
+        accept = active & np.isfinite(trial_cost) & ((ratio > _MIN_RELATIVE_DECREASE) | flat)
+        shortened = np.zeros(self.B, dtype=bool)
+        if self.options.backtracking and not accept.all():
+            alpha, shortened, short_cost, short_ratio = self.backtrack(
+                model, state, X, system, d_cam, d_pt, precision, active & ~accept)
+            d_cam, d_pt = alpha[:, None] * d_cam, alpha[:, None, None] * d_pt
+            trial_state, trial_X = model.retract(state, d_cam), X + d_pt
+            trial_cost = np.where(shortened, short_cost, trial_cost)
+            ratio = np.where(shortened, short_ratio, ratio)
+        lam, nu = run.lam, run.nu
+        good = np.clip(1.0 - (2.0 * np.where(np.isfinite(ratio), ratio, 0.0) - 1.0) ** 3, 1.0 / 3.0, None)
+        run.lam = np.where(active, np.where(accept, lam * good, np.where(shortened, lam / 2.0, lam * nu)), lam)
+        run.nu = np.where(active, np.where(accept | shortened, 2.0, nu * 2.0), nu)
+        return _Trial(trial_state, trial_X, accept | shortened, trial_cost, ratio, step, step_norm, precision)
+
+    def _tests(self, run, model, state, X, system, active, trial):
+        """The history of an iteration and the convergence tests on its trial step (module docstring)."""
+        options, history = self.options, run.history
+        step = trial.step
+        history["step"].append(np.where(active, step, np.nan))
+        history["accepted"].append(trial.accept)
+        history["damping"].append(np.where(active, run.lam, np.nan))
+        history["ratio"].append(trial.ratio)
+        history["step_norm"].append(np.where(active, trial.step_norm, np.nan))
+        history["precision"].append(np.where(active, trial.precision, np.nan))
+        run.last = np.where(active, step, run.last)
+        run.iterations += active
+        # a step this small: converged, taken or not
+        run.converge(active & (step <= options.step_tolerance), _reason("step", step, options.step_tolerance))
+        if options.precision_tolerance > 0:
+            limit = options.precision_tolerance * lsq.redundancy_sigma0(system.vtpv, *counts(self, system))[1]
+            run.converge(active & ~run.converged & (trial.precision <= limit),
+                         _reason("precision", trial.precision, limit))
+        if options.parameter_tolerance > 0:
+            size = np.sqrt(model.state_norm(state) ** 2 + np.sum(X**2, axis=(1, 2)))
+            limit = options.parameter_tolerance * (size + options.parameter_tolerance)
+            run.converge(active & ~run.converged & (trial.step_norm <= limit),
+                         _reason("parameter", trial.step_norm, limit))
+        if run.lm and options.function_tolerance > 0:
+            change = np.abs(system.cost - trial.cost) / np.where(system.cost > 0, system.cost, 1.0)
+            run.converge(trial.accept & ~run.converged & (change <= options.function_tolerance),
+                         _reason("function", change, options.function_tolerance))
+
+    def _finish(self, model, state, X, system, run, start, start_time):
+        """The result at the last state (a rank defect that arose during the iteration said so)."""
         X = self.reset(X)
         final = residual_system(self, model, state, X) if system is None else system
-        history["cost"].append(final.vtpv)
+        run.history["cost"].append(final.vtpv)
         history = {key: np.array(value, dtype=float if key in _TIMES else None).reshape(
-            (-1,) if key in _TIMES else (-1, B)) for key, value in history.items()}
+            (-1,) if key in _TIMES else (-1, self.B)) for key, value in run.history.items()}
         try:
-            return self.result(model, state, X, final, converged, stopped, iterations, last, history, reasons,
-                               time.perf_counter() - start_time)
+            return self.result(model, state, X, final, run.converged, run.stopped, run.iterations, run.last,
+                               history, run.reasons, time.perf_counter() - start_time)
         except DatumDefectError as error:
-            if not iterations.any() or not self.regular(model, *start):  # singular at the start: the network
+            if not run.iterations.any() or not self.regular(model, *start):  # singular at the start: the network
                 raise
-            raise _became_singular(error, int(iterations.max()) + 1) from None
+            raise _became_singular(error, int(run.iterations.max()) + 1) from None
 
     def regular(self, model, state, X):
         """Whether the undamped normal equations at ``(state, X)`` can be solved (a rank defect there is the
@@ -588,6 +591,39 @@ class _Network(_Problem):
             outer_computed_cofactor=None if outer_computed is None else shape(outer_computed,
                                                                               outer_computed.shape[1:]),
         )
+
+
+class _Run:
+    """The iteration's record over a batch of B problems: the tests' outcomes, the damping, the history."""
+
+    def __init__(self, B, options):
+        self.converged, self.stopped = np.zeros(B, dtype=bool), np.zeros(B, dtype=bool)
+        self.iterations, self.last = np.zeros(B, dtype=int), np.full(B, np.nan)
+        self.lm = options.method == "levenberg-marquardt"
+        self.lam, self.nu = np.full(B, options.initial_damping if self.lm else 0.0), np.full(B, 2.0)
+        self.history = {key: [] for key in ("cost", "step", "accepted", "damping", "ratio", "gradient",
+                                            "step_norm", "precision", "time", "linear_time")}
+        self.reasons = np.full(B, "", dtype=object)
+
+    def converge(self, which, reasons):
+        """The problems ``which`` (B,) converged, for ``reasons`` (B,) where they had not before."""
+        self.reasons = np.where(which & ~self.converged, reasons, self.reasons)
+        self.converged |= which
+
+
+@dataclass
+class _Trial:
+    """A trial step: its state and points, which problems take it, its cost and gain ratio (None and NaN for
+    Gauss-Newton), ``max |dx_i| sqrt(N_ii)``, ``|dx|`` and ``sqrt(dx^T N dx)`` (B,)."""
+
+    state: tuple
+    X: np.ndarray
+    accept: np.ndarray
+    cost: np.ndarray | None
+    ratio: np.ndarray
+    step: np.ndarray
+    step_norm: np.ndarray
+    precision: np.ndarray
 
 
 def _reason(kind, value, limit):
