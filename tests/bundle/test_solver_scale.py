@@ -1,15 +1,18 @@
 """The solver at scale: sparse against dense reduced systems, the compiled kernels against numpy, selection."""
+import importlib.util
+import sys
+
 import numpy as np
 import pytest
 
-from closerange.bundle import Control, MetricNetwork, Observations, Options, metric_bundle, solve_bal
-from closerange.bundle import _kernels, schur, solver
+from closerange.bundle import Control, MetricNetwork, Observations, Options, metric_bundle, schur, solve_bal, solver
 from closerange.bundle.metric import camera_from_vector
 from closerange.exceptions import DatumDefectError, InputError
 from closerange.io import bal
 from tests.bundle import metric_network, synthetic_bal
 
 synthetic = synthetic_bal()
+NUMBA = importlib.util.find_spec("numba") is not None
 
 PROBLEM = synthetic.synthetic_problem(10, 300, seed=4, noise_px=0.5)[0]
 
@@ -17,7 +20,7 @@ PROBLEM = synthetic.synthetic_problem(10, 300, seed=4, noise_px=0.5)[0]
 @pytest.mark.parametrize("cholmod", [True, False])
 def test_sparse_solve_equals_dense_solve(cholmod, monkeypatch):
     if not cholmod:
-        monkeypatch.setitem(schur._CHOLMOD, "cholmod", None)  # the documented fallback: SuperLU
+        monkeypatch.setitem(sys.modules, "sksparse", None)  # scikit-sparse absent: the documented SuperLU
     dense = solve_bal(PROBLEM, options={"linear_solver": "dense"})
     sparse = solve_bal(PROBLEM, options={"linear_solver": "sparse"})
     assert "sparse" in sparse.adjustment.linear_solver and "dense" in dense.adjustment.linear_solver
@@ -74,82 +77,45 @@ def test_automatic_choice_of_the_linear_solver():
                       net["points"], {"linear_solver": "sparse"})
 
 
-def test_numba_kernel_gives_the_numbers_of_the_numpy_path():
-    numpy_run = solve_bal(PROBLEM, options={"kernel": "numpy"})
-    if _kernels.available():
-        numba_run = solve_bal(PROBLEM, options={"kernel": "numba"})
-        assert numba_run.iterations == numpy_run.iterations
-        assert numba_run.final_cost == pytest.approx(numpy_run.final_cost, rel=1e-13)
-        np.testing.assert_allclose(numba_run.solution.points, numpy_run.solution.points, rtol=1e-10, atol=1e-10)
-        # the pair blocks themselves
-        model = solver._Network.from_observations(
-            Observations(PROBLEM.camera_index, PROBLEM.point_index, PROBLEM.xy), PROBLEM.points, PROBLEM.n_cameras,
-            None, None, None, Options(), [()], 9)
-        from closerange.bundle.bal import SnavelyModel
-        model._build_structure(SnavelyModel(PROBLEM.camera_index, PROBLEM.xy[None], PROBLEM.n_cameras))
-        model.B, model.options = 1, Options(kernel="numpy")
-        rng = np.random.default_rng(0)
-        T, E = rng.normal(size=(2, 1, len(PROBLEM.xy), 9, 3))
-        reference = schur._pair_products(model, T, E)
-        fast = _kernels.pair_products(model, T[0], E[0])[None]
-        np.testing.assert_allclose(fast, reference, rtol=1e-12, atol=1e-12 * np.abs(reference).max())
-    else:
+@pytest.mark.parametrize("linear_solver", ["dense", "sparse"])
+def test_numba_kernel_gives_the_numbers_of_the_numpy_path(linear_solver):
+    """The compiled kernels (the Jacobians, the normal-equation blocks, the reduction through contiguous blocks,
+    the back-substitution's coupling; on the sparse path the pair products) against the numpy path on a BAL
+    problem: the same iterations, costs at every iteration, cameras and points."""
+    numpy_run = solve_bal(PROBLEM, options={"kernel": "numpy", "linear_solver": linear_solver})
+    assert numpy_run.converged
+    if not NUMBA:
         with pytest.raises(InputError, match="needs numba installed"):
             solve_bal(PROBLEM, options={"kernel": "numba"})
-    assert numpy_run.converged
+        return
+    numba_run = solve_bal(PROBLEM, options={"kernel": "numba", "linear_solver": linear_solver})
+    assert numba_run.iterations == numpy_run.iterations
+    np.testing.assert_allclose(numba_run.adjustment.history["cost"], numpy_run.adjustment.history["cost"], rtol=1e-12)
+    assert numba_run.final_cost == pytest.approx(numpy_run.final_cost, rel=1e-13)
+    for a, b in ((numba_run.solution.points, numpy_run.solution.points),
+                 (numba_run.solution.cameras, numpy_run.solution.cameras)):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)
 
 
-def _bal_network(problem, kernels):
-    from closerange.bundle.bal import BAL_OPTIONS, SnavelyModel
-
-    model = SnavelyModel(problem.camera_index, problem.xy[None], problem.n_cameras)
-    net = solver._Network.from_observations(Observations(problem.camera_index, problem.point_index, problem.xy),
-                                            problem.points, None, None, None, None, BAL_OPTIONS, [()],
-                                            9 * problem.n_cameras,
-                                            block_model=model)
-    net._build_structure(model)
-    net.model, net.robust, net.sparse, net.kernels = model, False, False, kernels
-    state = (bal.rotation_from_rotvec(problem.cameras[:, :3])[None], problem.cameras[None, :, 3:6],
-             problem.cameras[None, :, 6:9])
-    return net, model, state
-
-
-@pytest.mark.skipif(not _kernels.available(), reason="numba is not installed")
-@pytest.mark.parametrize("runs", [True, False])
-def test_the_compiled_reduction_equals_the_numpy_reduction(runs):
-    """The normal-equation blocks, the damped reduced system, its right-hand side, the inverse point blocks and
-    the back-substitution of the compiled kernels against the numpy path, on a BAL problem; ``runs=False`` takes
-    the kernel's path for any columns (the metric models'), which the BAL columns also fit."""
-    from closerange.bundle import _schur_kernels, normal
-
-    net, model, state = _bal_network(PROBLEM, None)
-    system = normal.normal_equations(net, model, state, net.points)
-    lam = np.array([1e-3])
-    S, r, D_inv, _, _ = schur.reduce_points(net, system, lam)
-    z = np.linalg.solve(S[0], r[0])[None]
-    d_cam, d_pt = schur.back_substitute(net, system, z, D_inv, None)
-    net.kernels = _schur_kernels
-    if not runs:
-        net.group_base = None
-    fast = normal.normal_equations(net, model, state, net.points)
-    for name in ("U", "b_c", "U_diag", "N_pp", "b_p", "E"):
-        a, b = getattr(fast, name), getattr(system, name)
-        np.testing.assert_allclose(a, b, rtol=0, atol=1e-13 * np.abs(b).max(), err_msg=name)
-    S_fast, r_fast, D_fast, _ = schur._reduce_compiled(net, fast, lam)
-    scale = np.abs(S).max()
-    np.testing.assert_allclose(S_fast, S, rtol=0, atol=1e-12 * scale)
-    np.testing.assert_array_equal(S_fast, np.swapaxes(S_fast, -1, -2))  # exactly symmetric
-    np.testing.assert_allclose(r_fast, r, rtol=0, atol=1e-12 * np.abs(r).max())
-    np.testing.assert_allclose(D_fast, D_inv, rtol=1e-10, atol=1e-14 * np.abs(D_inv).max())
-    d_cam_fast, d_pt_fast = schur.back_substitute(net, fast, z, D_fast, None)
-    np.testing.assert_allclose(d_pt_fast, d_pt, rtol=0, atol=1e-10 * np.abs(d_pt).max())
-    # an undetermined point is named as the numpy path names it
-    fast.N_pp[0, 5] = 0.0
-    with pytest.raises(DatumDefectError, match="coordinates of point 5 are not determined"):
-        schur._reduce_compiled(net, fast, lam)
+def test_an_undetermined_point_is_named_by_either_path():
+    """Gauss-Newton (undamped) on a BAL problem with a point seen by two cameras at the same pose, along one
+    ray: its 3 x 3 block is singular, and both paths name it."""
+    start, _ = synthetic.synthetic_problem(6, 60, seed=5, noise_px=0.0)
+    cameras = start.cameras.copy()
+    cameras[1] = cameras[0]
+    p = 17
+    keep = start.point_index != p
+    camera = np.r_[start.camera_index[keep], 0, 1]
+    point = np.r_[start.point_index[keep], p, p]
+    zero = bal.BALProblem(camera, point, np.zeros((len(camera), 2)), cameras, start.points)
+    predicted = bal.reprojection_residuals(zero)  # the exact projections
+    problem = bal.BALProblem(camera, point, predicted, cameras, start.points + 0.01)  # a start off the optimum
+    for kernel in ("numpy", "numba") if NUMBA else ("numpy",):
+        with pytest.raises(DatumDefectError, match=f"coordinates of point {p} are not determined"):
+            solve_bal(problem, options={"method": "gauss-newton", "kernel": kernel})
 
 
-@pytest.mark.skipif(not _kernels.available(), reason="numba is not installed")
+@pytest.mark.skipif(not NUMBA, reason="numba is not installed")
 @pytest.mark.parametrize("case", ["weighted control and self-calibration", "inner-7 and scale bars",
                                   "minimal constraints"])
 def test_the_compiled_kernels_give_the_metric_bundles_of_the_numpy_path(case):
@@ -187,27 +153,23 @@ def test_the_compiled_kernels_give_the_metric_bundles_of_the_numpy_path(case):
     np.testing.assert_allclose(runs[1].cov, runs[0].cov, rtol=0, atol=1e-8 * np.abs(runs[0].cov).max())
 
 
-def test_the_dense_cholesky_solve_against_a_dense_solve():
-    """Both factorisations (numpy's below SCIPY_CHOLESKY_FROM unknowns, scipy's in place above) read the lower
-    triangle alone and refuse a matrix that is not positive definite."""
-    rng = np.random.default_rng(2)
-    for n in (50, schur.SCIPY_CHOLESKY_FROM + 20):  # numpy's factorisation with blocked substitutions; scipy's
-        A = rng.normal(size=(n, n))
-        M, b = A @ A.T + 0.1 * np.eye(n), rng.normal(size=n)
-        M[np.triu_indices(n, 1)] = np.nan  # the upper triangle is not read
-        full = np.tril(M) + np.tril(M, -1).T
-        np.testing.assert_allclose(schur._cholesky_solve(M.copy(), b), np.linalg.solve(full, b), rtol=1e-9, atol=1e-12)
-        with pytest.raises(np.linalg.LinAlgError):
-            schur._cholesky_solve(M - 2 * np.abs(np.diagonal(M)).max() * np.eye(n), b)
+@pytest.mark.parametrize("cameras", [20, 48])
+def test_the_dense_cholesky_solve_against_the_sparse_lu(cameras):
+    """The dense Cholesky solve of the reduced system (numpy's below SCIPY_CHOLESKY_FROM unknowns: 20 cameras,
+    180; scipy's in place above: 48 cameras, 432) against SuperLU on the sparse path: the same iterations,
+    costs and points."""
+    assert (9 * cameras >= schur.SCIPY_CHOLESKY_FROM) == (cameras == 48)
+    start = synthetic.synthetic_problem(cameras, 400, seed=6, noise_px=0.5)[0]
+    dense, sparse = (solve_bal(start, options={"linear_solver": kind}) for kind in ("dense", "sparse"))
+    assert dense.adjustment.linear_solver == "dense Cholesky" and "sparse" in sparse.adjustment.linear_solver
+    assert dense.iterations == sparse.iterations
+    assert dense.final_cost == pytest.approx(sparse.final_cost, rel=1e-12)
+    np.testing.assert_allclose(dense.solution.points, sparse.solution.points, rtol=1e-9, atol=1e-9)
 
 
 def test_the_automatic_kernel_choice():
     """kernel='auto': the compiled kernels on a single problem where numba is installed; 'numpy' and batches:
     numpy."""
-    net, _, _ = _bal_network(PROBLEM, None)
-    net.options = Options(kernel="auto")
-    assert (schur.compiled_kernels(net) is not None) == _kernels.available()
-    net.options = Options(kernel="numpy")
-    assert schur.compiled_kernels(net) is None
-    net.options, net.B = Options(kernel="numba"), 2
-    assert schur.compiled_kernels(net) is None
+    assert schur.use_compiled("auto", 1) == NUMBA
+    assert not schur.use_compiled("numpy", 1)
+    assert not schur.use_compiled("numba", 2) and not schur.use_compiled("auto", 3)

@@ -56,17 +56,13 @@ def sparse_cholesky_available():
 
 
 def _cholmod():
-    """scikit-sparse's CHOLMOD factorisation and its error, imported on first use, or None."""
-    if "cholmod" not in _CHOLMOD:
-        try:
-            from sksparse.cholmod import CholmodNotPositiveDefiniteError, cholesky
-            _CHOLMOD["cholmod"] = (cholesky, CholmodNotPositiveDefiniteError)
-        except ImportError:  # pragma: no cover - depends on the machine
-            _CHOLMOD["cholmod"] = None
-    return _CHOLMOD["cholmod"]
-
-
-_CHOLMOD = {}
+    """scikit-sparse's CHOLMOD factorisation and its error, or None where it is not installed (imported on
+    every call: once imported, a look-up in ``sys.modules``)."""
+    try:
+        from sksparse.cholmod import CholmodNotPositiveDefiniteError, cholesky
+    except ImportError:  # pragma: no cover - depends on the machine
+        return None
+    return cholesky, CholmodNotPositiveDefiniteError
 
 
 def kept(store, name, shape):
