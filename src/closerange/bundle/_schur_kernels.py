@@ -12,7 +12,10 @@ rounding, which the tests check), without the per-observation temporaries:
   accumulated into the dense reduced matrix (Triggs et al. 2000, sec. 6.1),
   without an index: through contiguous q x q blocks when every image's
   columns are a run (BAL, one state per image), straight otherwise;
-* :func:`coupling`: ``sum_o E_o^T dx_c`` per point, for the back-substitution.
+* :func:`coupling`: ``sum_o E_o^T dx_c`` per point, for the back-substitution;
+* :func:`pair_products`: the sparse path's ``sum T_o E_o'^T`` per pair of groups (the pairs point by point,
+  so the observations read are close together; splitting them over threads was measured slower on 2
+  cores: the loop is bound by memory).
 
 Used on a single problem when numba is installed (``Options.kernel``;
 :func:`closerange.bundle.schur.compiled_kernels` says when), into arrays kept from one iteration to the
@@ -24,7 +27,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["normal_blocks", "reduce_runs", "reduce_any", "coupling"]
+__all__ = ["normal_blocks", "reduce_runs", "reduce_any", "coupling", "pair_products"]
 
 
 @numba.njit(cache=True)
@@ -217,4 +220,22 @@ def coupling(E, d_cam, cols, point, n_points):
             out[i, 0] += E[o, a, 0] * d
             out[i, 1] += E[o, a, 1] * d
             out[i, 2] += E[o, a, 2] * d
+    return out
+
+
+@numba.njit(cache=True)
+def pair_products(T, Et, first, second, group, n_groups):
+    """(pair groups, q, q): ``sum T_o E_o'^T`` over the pairs ``(first, second)`` of each pair group, from T
+    (k, q, 3) and ``Et`` = E^T (k, 3, q)."""
+    q = T.shape[1]
+    out = np.zeros((n_groups, q, q))
+    for idx in range(first.shape[0]):
+        f = first[idx]
+        e0, e1, e2 = Et[second[idx], 0], Et[second[idx], 1], Et[second[idx], 2]
+        block = out[group[idx]]
+        for a in range(q):
+            t0, t1, t2 = T[f, a, 0], T[f, a, 1], T[f, a, 2]
+            row = block[a]
+            for b in range(q):
+                row[b] += t0 * e0[b] + t1 * e1[b] + t2 * e2[b]
     return out

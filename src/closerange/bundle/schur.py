@@ -16,8 +16,8 @@ outer unknowns, coupled to the points through ``G_points``.
 
 On a single problem with numba installed, compiled kernels
 (:mod:`._schur_kernels`, :func:`compiled_kernels`) do the same sums point by
-point into the dense ``S``; the sparse path sums its pairs with the kernel of
-:mod:`._kernels`.
+point into the dense ``S``; the sparse path sums its pairs with their
+``pair_products``.
 
 The reduced system is solved densely (Cholesky, :func:`_cholesky_solve`; LU
 when bordered) when it is small or dense, and as a scipy.sparse matrix when
@@ -249,7 +249,7 @@ def _undetermined(net, b, i):
 
 def _pair_products(net, T, E):
     """Sum of T_o E_o'^T over the pairs of each pair group (B, groups, q, q): the numpy path
-    (:mod:`._kernels` has the numba one)."""
+    (:mod:`._schur_kernels` has the compiled one)."""
     B, q = net.B, net.q
     chunk = max(1, _CHUNK // (B * q * q))
     out = np.zeros((B, net.n_pair_groups, q, q))
@@ -263,8 +263,9 @@ def _pair_products(net, T, E):
 
 def _pair_blocks(net, T, E):
     if net.kernels is not None:
-        from . import _kernels
-        return _kernels.pair_products(net, T[0], E[0])[None]
+        c = np.ascontiguousarray
+        return net.kernels.pair_products(c(T[0]), c(np.swapaxes(E[0], -1, -2)), net.pair_first, net.pair_second,
+                                         net.pair_group, net.n_pair_groups)[None]
     return _pair_products(net, T, E)
 
 

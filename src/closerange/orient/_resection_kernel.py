@@ -12,7 +12,7 @@ conditioned refinement of the kept starts by the engine's iteration
 equations, the same convergence test, the cofactor matrix and the
 singularity test from the inverse) with the model of
 :class:`~closerange.orient.resection.ResectionModel`. It is the array path's
-twin, as the bundle's :mod:`closerange.bundle._kernels` is (the tests check
+twin, as the bundle's :mod:`closerange.bundle._schur_kernels` are (the tests check
 that both give the same numbers); a problem it does not finish (fewer than
 six points, no start in front, singular equations, a point behind the
 camera in the result) is marked and left to the array path, which decides
