@@ -6,7 +6,7 @@ rounding, which the tests check), without the per-observation temporaries:
 * :func:`normal_blocks`: one pass over the observations, ``J_c^T W J_c`` and
   ``J_c^T W l`` summed per group of observations (an image), ``J_p^T W J_p``
   and ``J_p^T W l`` per point, ``E_o = J_c^T W J_p`` per observation;
-* :func:`reduce_runs`, :func:`reduce_any`: one pass over the points, each
+* :func:`reduce`: one pass over the points, each
   point's damped block ``V_i`` inverted (closed form, the adjugate),
   ``T_o = E_o V_i^-1`` for its observations and ``U - sum T_o E_o'^T``
   accumulated into the dense reduced matrix (Triggs et al. 2000, sec. 6.1),
@@ -27,7 +27,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["normal_blocks", "reduce_runs", "reduce_any", "coupling", "pair_products"]
+__all__ = ["normal_blocks", "reduce", "coupling", "pair_products"]
 
 
 @numba.njit(cache=True)
@@ -128,21 +128,21 @@ def _point(i, N, lam, E, b_p, order, starts, point_free, group, group_cols, D, T
 
 
 @numba.njit(cache=True)
-def reduce_runs(U, group_cols, group, E, N, lam, b_p, b_c, order, starts, sequence, point_free, base, S, blocks):
-    """The reduced matrix ``S`` (P + 1, P + 1; the last row and column are the held parameters', here none),
-    its right-hand side ``r`` (P + 1,), the inverse damped point blocks ``D`` (n, 3, 3) and -1, or the index
-    of a point whose block is singular (then S, r, D are incomplete), when every group's columns are
-    ``base .. base + q - 1`` (``base`` (g,)).
+def reduce(U, group_cols, group, E, N, lam, b_p, b_c, order, starts, sequence, point_free, base, S, blocks):
+    """The reduced matrix ``S`` (P + 1, P + 1; the last row and column are the held parameters'), its
+    right-hand side ``r`` (P + 1,), the inverse damped point blocks ``D`` (n, 3, 3) and -1, or the index of a
+    point whose block is singular (then S, r, D are incomplete).
 
     ``N`` (n, 3, 3) undamped; ``order``, ``starts``: the observations point by point; ``sequence``: the
     order in which the points are taken (any, the sums are the same to rounding). Each point's
-    ``- T_j E_j'^T`` (halved for j = j') goes to a (g, g, q, q) array of blocks (each pair's q x q block
+    ``- T_j E_j'^T`` (halved for j = j') goes, when every group's columns are ``base .. base + q - 1``
+    (``base`` (g,), BAL: one state per image), to the (g, g, q, q) array ``blocks`` (each pair's q x q block
     contiguous in memory: a reduced matrix larger than the caches is otherwise written row by row, a page
     apart), and ``S = S_half + S_half^T + U`` from it at the end (U symmetric, as :func:`normal_blocks` makes
-    it). ``S`` and ``blocks`` (g, g, q, q): zeroed arrays to fill (kept from one iteration to the next by the
-    caller)."""
-    P = b_c.shape[0]
-    g, q = group_cols.shape
+    it); for any columns (``base`` empty, ``blocks`` unused) straight into ``S``. ``S`` and ``blocks``:
+    zeroed arrays to fill (kept from one iteration to the next by the caller)."""
+    q = group_cols.shape[1]
+    runs = base.shape[0] > 0
     D, T, Et, V, r = _buffers(N, starts, q, b_c)
     for i in sequence:
         count = _point(i, N, lam, E, b_p, order, starts, point_free, group, group_cols, D, T, Et, V, r)
@@ -150,63 +150,77 @@ def reduce_runs(U, group_cols, group, E, N, lam, b_p, b_c, order, starts, sequen
             return S, r, D, i
         obs = order[starts[i]:starts[i] + count]
         for j1 in range(count):
-            g1 = group[obs[j1]]
             for j2 in range(j1, count):
                 half = 0.5 if j1 == j2 else 1.0
-                block = blocks[g1, group[obs[j2]]]
-                e0, e1, e2 = Et[j2, 0], Et[j2, 1], Et[j2, 2]
-                for a in range(q):
-                    t0, t1, t2 = half * T[j1, a, 0], half * T[j1, a, 1], half * T[j1, a, 2]
-                    row = block[a]
-                    for b in range(q):
-                        row[b] -= t0 * e0[b] + t1 * e1[b] + t2 * e2[b]
-    for g1 in range(g):
-        for a in range(q):
-            row = S[base[g1] + a]
-            for g2 in range(g):
-                c = base[g2]
-                for b in range(q):
-                    row[c + b] += blocks[g1, g2, a, b] + blocks[g2, g1, b, a]
-            for b in range(q):  # and U
-                row[base[g1] + b] += U[g1, a, b]
+                g1, g2 = group[obs[j1]], group[obs[j2]]
+                if runs:
+                    _subtract(blocks[g1, g2], half, T[j1], Et[j2])
+                else:
+                    _subtract_at(S, group_cols[g1], group_cols[g2], half, T[j1], Et[j2])
+    if runs:
+        _assemble_runs(S, blocks, U, base)
+    else:
+        _assemble_any(S, U, group_cols)
     return S, r, D, -1
 
 
 @numba.njit(cache=True)
-def reduce_any(U, group_cols, group, E, N, lam, b_p, b_c, order, starts, sequence, point_free, S):
-    """:func:`reduce_runs` for any columns (a held parameter: column P), the sums straight into the zeroed
-    ``S``."""
-    P = b_c.shape[0]
+def _subtract(block, half, T, Et):
+    """``block -= half T Et`` (q x q, T q x 3, Et 3 x q)."""
+    q = T.shape[0]
+    e0, e1, e2 = Et[0], Et[1], Et[2]
+    for a in range(q):
+        t0, t1, t2 = half * T[a, 0], half * T[a, 1], half * T[a, 2]
+        row = block[a]
+        for b in range(q):
+            row[b] -= t0 * e0[b] + t1 * e1[b] + t2 * e2[b]
+
+
+@numba.njit(cache=True)
+def _subtract_at(S, rows, cols, half, T, Et):
+    """``S[rows, cols] -= half T Et``."""
+    q = T.shape[0]
+    e0, e1, e2 = Et[0], Et[1], Et[2]
+    for a in range(q):
+        t0, t1, t2 = half * T[a, 0], half * T[a, 1], half * T[a, 2]
+        row = S[rows[a]]
+        for b in range(q):
+            row[cols[b]] -= t0 * e0[b] + t1 * e1[b] + t2 * e2[b]
+
+
+@numba.njit(cache=True)
+def _assemble_runs(S, blocks, U, base):
+    """``S += blocks + blocks^T + U`` (blockwise: each pair of groups read once)."""
+    g, q = U.shape[0], U.shape[1]
+    for g1 in range(g):
+        r0 = base[g1]
+        for g2 in range(g1, g):
+            c0, A, At = base[g2], blocks[g1, g2], blocks[g2, g1]
+            for a in range(q):
+                for b in range(q):
+                    s = A[a, b] + At[b, a]
+                    if g1 == g2:
+                        s += U[g1, a, b]
+                    S[r0 + a, c0 + b] += s
+                    if g1 != g2:
+                        S[c0 + b, r0 + a] += s
+
+
+@numba.njit(cache=True)
+def _assemble_any(S, U, group_cols):
+    """``S = S + S^T + U`` for S holding the halved sums at any columns."""
     g, q = group_cols.shape
-    D, T, Et, V, r = _buffers(N, starts, q, b_c)
-    for i in sequence:
-        count = _point(i, N, lam, E, b_p, order, starts, point_free, group, group_cols, D, T, Et, V, r)
-        if count < 0:
-            return S, r, D, i
-        obs = order[starts[i]:starts[i] + count]
-        for j1 in range(count):
-            rows = group_cols[group[obs[j1]]]
-            for j2 in range(j1, count):
-                half = 0.5 if j1 == j2 else 1.0
-                cols = group_cols[group[obs[j2]]]
-                e0, e1, e2 = Et[j2, 0], Et[j2, 1], Et[j2, 2]
-                for a in range(q):
-                    t0, t1, t2 = half * T[j1, a, 0], half * T[j1, a, 1], half * T[j1, a, 2]
-                    row = S[rows[a]]
-                    for b in range(q):
-                        row[cols[b]] -= t0 * e0[b] + t1 * e1[b] + t2 * e2[b]
     for h in range(g):
         for a in range(q):
             row = S[group_cols[h, a]]
             for b in range(q):
                 row[group_cols[h, b]] += 0.5 * U[h, a, b]
-    for a in range(P + 1):  # S_half + S_half^T
+    for a in range(S.shape[0]):  # S_half + S_half^T
         S[a, a] *= 2.0
         for b in range(a):
             s = S[a, b] + S[b, a]
             S[a, b] = s
             S[b, a] = s
-    return S, r, D, -1
 
 
 @numba.njit(cache=True)

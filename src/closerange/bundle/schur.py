@@ -132,13 +132,12 @@ def _reduce_compiled(net, system, lam):
             c(system.b_p[0]), c(system.b_c[0]), net.point_order, net.point_starts, net.point_sequence, net.point_free)
     S = kept(net.workspace, "S", (P + 1, P + 1))  # the reduced matrix and its blocks
     S.fill(0.0)
-    if net.group_base is not None:
-        g, q = net.group_cols.shape
-        blocks = kept(net.workspace, "blocks", (g, g, q, q))
-        blocks.fill(0.0)
-        S, r, D_inv, bad = net.kernels.reduce_runs(*args, net.group_base, S, blocks)
-    else:
-        S, r, D_inv, bad = net.kernels.reduce_any(*args, S)
+    g, q = net.group_cols.shape
+    runs = net.group_base is not None
+    blocks = kept(net.workspace, "blocks", (g, g, q, q) if runs else (0, 0, 0, 0))
+    blocks.fill(0.0)
+    base = net.group_base if runs else np.zeros(0, dtype=net.group_cols.dtype)
+    S, r, D_inv, bad = net.kernels.reduce(*args, base, S, blocks)
     if bad >= 0:
         _undetermined(net, 0, bad)
     S, r_c, D_inv = S[None, :P, :P], r[None, :P], D_inv[None]
