@@ -37,7 +37,7 @@ def main():
         result = adjust_project(project, progress=lambda step: marks.setdefault(step.split(":")[0],
                                                                                  time.perf_counter()))
         marks["figures"] = time.perf_counter()
-        write_results(result.statistics(), root / "results")
+        write_results(result.statistics().to_dict(), root / "results")
         t1 = time.perf_counter()
     bundle = float(result.bundle.adjustment.time_s)
     order = ["load", "orientation", "bundle adjustment", "data snooping", "figures"]

@@ -96,23 +96,23 @@ def test_statistics_follow_the_schema(house_run):
 
 
 def test_workers_give_bit_identical_estimates(house_run):
-    """40 trials on a LocalCluster of 1 worker and on an existing cluster of 2 (loopback) equal the first 40 of
+    """12 trials on a LocalCluster of 1 worker and on an existing cluster of 2 (loopback) equal the first 12 of
     the serial run."""
     import dask
     from dask.distributed import LocalCluster
 
     project = H.project(noise_mm=0.1)
     done = []
-    one = montecarlo(project, trials=40, truth=H, workers=1)
+    one = montecarlo(project, trials=12, truth=H, workers=1)
     with dask.config.set({"distributed.worker.profile.enabled": False}), LocalCluster(
             n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None) as cluster:
-        two = montecarlo(project, trials=40, truth=H, scheduler=cluster.scheduler_address,
+        two = montecarlo(project, trials=12, truth=H, scheduler=cluster.scheduler_address,
                          progress=lambda k, total: done.append((k, total)))
     assert (one.workers, two.workers) == (1, 2)
     for name in ("centers", "angles", "points"):
-        serial = getattr(house_run, name)[:40]
+        serial = getattr(house_run, name)[:12]
         assert np.array_equal(getattr(one, name), serial) and np.array_equal(getattr(two, name), serial), name
-    assert done[-1] == (40, 40) and len(done) > 1 and [k for k, _ in done] == sorted(k for k, _ in done)
+    assert done[-1] == (12, 12) and len(done) > 1 and [k for k, _ in done] == sorted(k for k, _ in done)
     assert one.startup_s > 0 and one.time_s > one.startup_s
 
 

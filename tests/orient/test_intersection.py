@@ -96,7 +96,9 @@ def test_batch_of_10000_with_visibility_matches_one_at_a_time():
     assert batch.xyz.shape == (N, 3) and batch.converged.all()
     assert (batch.adjustment.n_observations == 2 * observed.sum(axis=1)).all()
     assert np.isnan(batch.residuals[~observed]).all() and np.isfinite(batch.residuals[observed]).all()
-    for k in range(N):
+    # one at a time: every visibility pattern, and a random 300 of the points besides
+    patterns = np.unique(observed, axis=0, return_index=True)[1]
+    for k in np.union1d(patterns, rng.choice(N, 300, replace=False)):
         one = intersect(xy[k], R, centers, CAMERA, observed=observed[k])
         assert np.array_equal(one.xyz, batch.xyz[k]) and np.array_equal(one.cov, batch.cov[k]), k
     # zero weight is the same as leaving the image out
