@@ -13,6 +13,8 @@ rounding, which the tests check), without the per-observation temporaries:
   without an index: through contiguous q x q blocks when every image's
   columns are a run (BAL, one state per image), straight otherwise;
 * :func:`coupling`: ``sum_o E_o^T dx_c`` per point, for the back-substitution;
+* :func:`border`: ``sum_o E_o H_i`` at the outer columns, the inner constraints' border of the reduced
+  system;
 * :func:`pair_products`: the sparse path's ``sum T_o E_o'^T`` per pair of groups (the pairs point by point,
   so the observations read are close together; splitting them over threads was measured slower on 2
   cores: the loop is bound by memory).
@@ -27,7 +29,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["normal_blocks", "reduce", "coupling", "pair_products"]
+__all__ = ["normal_blocks", "reduce", "coupling", "border", "pair_products"]
 
 
 @numba.njit(cache=True)
@@ -234,6 +236,22 @@ def coupling(E, d_cam, cols, point, n_points):
             out[i, 0] += E[o, a, 0] * d
             out[i, 1] += E[o, a, 1] * d
             out[i, 2] += E[o, a, 2] * d
+    return out
+
+
+@numba.njit(cache=True)
+def border(E, H, cols, point, size):
+    """``sum_o E_o H_i`` (size, d) at the columns ``cols`` (k, q) of each observation, ``H`` (n, 3, d) the
+    points' ``V_i^-1 G_i``."""
+    d = H.shape[2]
+    out = np.zeros((size, d))
+    for o in range(E.shape[0]):
+        h = H[point[o]]
+        for a in range(E.shape[1]):
+            row = out[cols[o, a]]
+            e0, e1, e2 = E[o, a, 0], E[o, a, 1], E[o, a, 2]
+            for t in range(d):
+                row[t] += e0 * h[0, t] + e1 * h[1, t] + e2 * h[2, t]
     return out
 
 

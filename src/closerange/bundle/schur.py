@@ -157,8 +157,13 @@ def _border(net, system, D_inv):
     B, P = net.B, net.P
     H = D_inv @ system.G_p  # V_i^-1 G_i, (B, n, 3, d)
     d = H.shape[-1]
-    S_ck = system.G_c - _accumulate(net.cols[:, :, None] * d + np.arange(d),
-                                    system.E @ H[:, net.pt], (P + 1) * d).reshape(B, P + 1, d)[:, :P]
+    if net.kernels is not None:
+        c = np.ascontiguousarray
+        coupled = net.kernels.border(c(system.E[0]), c(H[0]), net.cols, net.pt, P + 1)[None]
+    else:
+        coupled = _accumulate(net.cols[:, :, None] * d + np.arange(d), system.E @ H[:, net.pt],
+                              (P + 1) * d).reshape(B, P + 1, d)
+    S_ck = system.G_c - coupled[:, :P]
     S_kk = -(np.swapaxes(system.G_p, -1, -2) @ H).sum(axis=1)
     r_k = -(np.swapaxes(H, -1, -2) @ system.b_p[..., None])[..., 0].sum(axis=1)
     return H, (S_ck, S_kk, r_k)
