@@ -107,8 +107,12 @@ def load_libraries(net):
 
 
 def reduce_points(net, system, lam, fictitious=True):
-    """Reduced (bordered) system, right-hand side and the pieces for back-substitution, the numpy path:
-    ``(S, r, D_inv, T, H)`` with ``T_o = E_o V_i^-1`` for every observation (the covariance needs them)."""
+    """Reduced (bordered) system, right-hand side and the pieces for back-substitution: ``(S, r, D_inv, T,
+    H)`` with ``T_o = E_o V_i^-1`` for every observation (the covariance needs them); by the compiled kernel
+    where the network has them and its reduced system is dense."""
+    if net.kernels is not None and not net.sparse:
+        S, r, D_inv, H = _reduce_compiled(net, system, lam, fictitious)
+        return S, r, D_inv, system.E @ D_inv[:, net.pt], H
     N_pp = system.N_pp
     P = net.P
     if np.any(lam > 0):
@@ -124,8 +128,9 @@ def reduce_points(net, system, lam, fictitious=True):
     return S, r, D_inv, T, H
 
 
-def _reduce_compiled(net, system, lam):
-    """:func:`reduce_points` by the compiled kernel (one problem, dense): ``(S, r, D_inv, H)``."""
+def _reduce_compiled(net, system, lam, fictitious=True):
+    """:func:`reduce_points` by the compiled kernel (one problem, dense), without T: ``(S, r, D_inv, H)``; S is
+    a view of the network's kept reduced matrix (overwritten by the next reduction)."""
     P = net.P
     c = np.ascontiguousarray
     args = (c(system.U[0]), net.group_cols, net.group, c(system.E[0]), c(system.N_pp[0]), float(lam[0]),
@@ -143,7 +148,7 @@ def _reduce_compiled(net, system, lam):
     S, r_c, D_inv = S[None, :P, :P], r[None, :P], D_inv[None]
     if system.outer is not None:
         S += _outer_blocks(net, system.outer[2])[:, :P, :P]
-    S[:, np.arange(P), np.arange(P)] += lam[:, None] * system.U_diag + net.camera_prior
+    S[:, np.arange(P), np.arange(P)] += lam[:, None] * system.U_diag + (net.camera_prior if fictitious else 0.0)
     H, border = _border(net, system, D_inv)
     r = r_c if border is None else np.concatenate([r_c, border[2]], axis=1)
     return _bordered(S, border), r, D_inv, H
