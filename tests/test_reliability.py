@@ -210,7 +210,7 @@ def _interrupting(monkeypatch, at):
     for name in ("rename", "replace"):
         monkeypatch.setattr(files.os, name, wrap(getattr(os, name)))
     monkeypatch.setattr(files.shutil, "rmtree", wrap(shutil.rmtree))
-    monkeypatch.setattr(files, "_exchange", wrap(files._exchange))
+    monkeypatch.setattr(files, "exchange_folders", wrap(files.exchange_folders))
     return calls
 
 
@@ -221,7 +221,7 @@ def test_an_interruption_at_every_rename_leaves_the_old_results_or_the_new(tmp_p
     _, (old, new) = two_runs
     out = tmp_path / "R"
     if not exchange:
-        monkeypatch.setattr(files, "_exchange", lambda x, y: False)
+        monkeypatch.setattr(files, "exchange_folders", lambda x, y: False)
     files.replace_folder(out, old)
     at = 1
     while True:
@@ -254,7 +254,7 @@ def killing(real):
             os.kill(os.getpid(), signal.SIGKILL)
         return real(*args, **kwargs)
     return call
-files._exchange = killing(files._exchange)
+files.exchange_folders = killing(files.exchange_folders)
 files.shutil.rmtree = killing(files.shutil.rmtree)
 files.replace_folder(out, texts)
 """
@@ -506,3 +506,16 @@ def test_colmap_zero_focal_length_and_empty_models_are_named(tmp_path):
     assert code == 1 and "object_points.csv is a file the project reads or writes" in _one_error(text)
     code, text = _cli("colmap", "export", model, tmp_path / "P", tmp_path / "R", model)
     assert code == 1 and "is the COLMAP model" in _one_error(text)
+
+
+def test_exchange_folders_swaps_two_folders_or_changes_nothing(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir(), b.mkdir()
+    (a / "x.txt").write_text("of a")
+    (b / "y.txt").write_text("of b")
+    swapped = files.exchange_folders(a, b)
+    names = sorted(p.name for p in a.iterdir()), sorted(p.name for p in b.iterdir())
+    assert names == ((["y.txt"], ["x.txt"]) if swapped else (["x.txt"], ["y.txt"]))
+    if swapped:  # where the system can swap, a missing folder is an error, not "cannot"
+        with pytest.raises(OSError):
+            files.exchange_folders(a, tmp_path / "missing")

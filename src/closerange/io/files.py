@@ -23,7 +23,7 @@ from pathlib import Path
 from ..exceptions import InputError
 
 __all__ = ["write_bytes_atomic", "write_text_atomic", "write_json_atomic", "csv_text", "replace_folder",
-           "make_folder", "write_error"]
+           "exchange_folders", "stale_siblings", "make_folder", "write_error"]
 
 
 def _umask():
@@ -100,9 +100,10 @@ def make_folder(directory, what="folder"):
 _RENAME_EXCHANGE = 2  # linux/fs.h
 
 
-def _exchange(a, b):
-    """Swap the folders ``a`` and ``b`` in one step (Linux ``renameat2(RENAME_EXCHANGE)``); False where the
-    system or the file system cannot."""
+def exchange_folders(a, b):
+    """Swap the folders ``a`` and ``b`` in one step (Linux ``renameat2(RENAME_EXCHANGE)``): True when swapped,
+    False where the system or the file system cannot (then nothing changed); any other failure an ``OSError``
+    naming ``b``. :func:`replace_folder` swaps its new folder in with it, else falls back to two renames."""
     try:
         renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
     except (AttributeError, OSError):
@@ -153,7 +154,7 @@ def replace_folder(directory, files):
                 f.write(text.encode("utf-8"))
             os.chmod(tmp / name, 0o666 & ~_umask())
         os.chmod(tmp, 0o777 & ~_umask())
-        if _exchange(tmp, directory):
+        if exchange_folders(tmp, directory):
             shutil.rmtree(tmp, ignore_errors=True)  # now the old folder
             tmp = None
         else:
