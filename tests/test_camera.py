@@ -60,6 +60,23 @@ def test_brown_correction_by_hand():
     np.testing.assert_allclose(cam.image_vectors(d + [0.5, 0.25]), expected + [-50.0], rtol=1e-15)
 
 
+def test_correction_jacobian_equals_central_differences_one_camera_and_a_batch():
+    b = Brown(k1=1e-4, k2=-2e-7, k3=3e-10, p1=2e-5, p2=-1e-5, b1=1e-3, b2=-2e-3)
+    cam = Camera(50.0, 0.5, 0.25, distortion=b)
+    xy = np.random.default_rng(5).uniform(-15, 15, (6, 2))
+    J = cam.correction_jacobian(xy)
+    assert J.shape == (6, 2, 2)
+    for k in range(6):
+        assert_jacobian(lambda p: cam.corrected(p), lambda p: cam.correction_jacobian(p), xy[k], rtol=1e-8)
+    # one camera per problem: each problem's Jacobian is its own camera's
+    batch = Camera(np.array([50.0, 35.0]), np.array([0.5, -0.3]), 0.25,
+                   Brown(k1=np.array([1e-4, -3e-5]), p2=np.array([0.0, 2e-5])))
+    Jb = batch.correction_jacobian(np.stack([xy, xy]))
+    for k, one in enumerate((Camera(50.0, 0.5, 0.25, Brown(k1=1e-4)), Camera(35.0, -0.3, 0.25, Brown(k1=-3e-5, p2=2e-5)))):
+        np.testing.assert_allclose(Jb[k], one.correction_jacobian(xy), rtol=1e-15)
+    np.testing.assert_array_equal(Camera(50.0).correction_jacobian(xy), np.broadcast_to(np.eye(2), (6, 2, 2)))
+
+
 @pytest.mark.parametrize("kwargs, message", [
     ({"f": -5.0}, "positive"),
     ({"f": float("nan")}, "finite"),

@@ -18,9 +18,12 @@ import numpy as np
 
 from .exceptions import InputError
 
-__all__ = ["Camera", "Brown", "collinearity"]
+__all__ = ["Camera", "Brown", "DISTORTION_PARAMETERS", "backward_correction", "collinearity"]
 
 
+#: Brown's coefficients, in the order of :func:`backward_correction` (and of the bundle's camera vector after
+#: ``f, x0, y0``)
+DISTORTION_PARAMETERS = ("k1", "k2", "k3", "p1", "p2", "b1", "b2")
 #: the magnitude of any number closerange computes with (0 aside): squares and products of such numbers stay
 #: finite and normal in float64
 MAGNITUDE = (1e-100, 1e100)
@@ -133,17 +136,69 @@ class Brown(_Parameters):
                 f"{n} {getattr(self, n).shape}" for n in self._fields if isinstance(getattr(self, n), np.ndarray))
                 + " do not broadcast") from None
 
-    def correct(self, d):
-        """Corrected reduced coordinates from measured ``d = (x - x0, y - y0)``, shape (..., 2)."""
-        d = np.asarray(d, dtype=float)
-        k1, k2, k3, p1, p2, b1, b2 = (_per_point(getattr(self, name)) for name in self._fields)
-        ax = (1.0 + b1) * d[..., 0] + b2 * d[..., 1]
-        ay = d[..., 1]
-        r2 = ax * ax + ay * ay
-        radial = r2 * (k1 + r2 * (k2 + r2 * k3))
-        cx = ax + ax * radial + p1 * (r2 + 2 * ax * ax) + 2 * p2 * ax * ay
-        cy = ay + ay * radial + 2 * p1 * ax * ay + p2 * (r2 + 2 * ay * ay)
-        return np.stack([cx, cy], axis=-1)
+    def correct(self, d, derivatives=False):
+        """Corrected reduced coordinates from measured ``d = (x - x0, y - y0)``, shape (..., 2); with
+        ``derivatives`` also their derivatives (:func:`backward_correction`)."""
+        coefficients = np.stack(np.broadcast_arrays(*(_per_point(getattr(self, name)) for name in self._fields)),
+                                axis=-1)
+        return backward_correction(d, coefficients, derivatives)
+
+
+def backward_correction(d, coefficients, derivatives=False):
+    """Brown's backward correction of measured reduced coordinates (docs/CONVENTIONS.md), batched.
+
+    The one copy of the formula: :meth:`Brown.correct` and the bundle
+    (:func:`closerange.bundle.metric.brown_correction`, on its camera vectors) call it.
+
+    Parameters
+    ----------
+    d : array_like, shape (..., 2)
+        Measured coordinates reduced to the principal point, ``x - x0, y - y0``.
+    coefficients : array_like, shape (..., 7)
+        ``k1, k2, k3, p1, p2, b1, b2`` (:data:`DISTORTION_PARAMETERS`), one set for all points or one per
+        point (leading dimensions broadcasting with ``d``'s).
+    derivatives : bool
+        Also return the derivatives.
+
+    Returns
+    -------
+    corrected : ndarray, shape (..., 2)
+    d_measured : ndarray, shape (..., 2, 2)
+        ``d corrected / d d`` (with ``derivatives``).
+    d_coefficients : ndarray, shape (..., 2, 7)
+        ``d corrected / d (k1, k2, k3, p1, p2, b1, b2)`` (with ``derivatives``).
+
+    Examples
+    --------
+    >>> backward_correction([10.0, 0.0], [1e-4, 0, 0, 0, 0, 0, 0]).round(12).tolist()  # 10 + 10 * 1e-4 * 100
+    [10.1, 0.0]
+    """
+    d = np.asarray(d, dtype=float)
+    c = np.asarray(coefficients, dtype=float)
+    k1, k2, k3, p1, p2, b1, b2 = (c[..., i] for i in range(7))
+    dx, dy = d[..., 0], d[..., 1]
+    ax = (1.0 + b1) * dx + b2 * dy
+    ay = dy
+    r2 = ax * ax + ay * ay
+    K = r2 * (k1 + r2 * (k2 + r2 * k3))
+    cx = ax * (1.0 + K) + p1 * (r2 + 2 * ax * ax) + 2 * p2 * ax * ay
+    cy = ay * (1.0 + K) + 2 * p1 * ax * ay + p2 * (r2 + 2 * ay * ay)
+    corrected = np.stack([cx, cy], -1)
+    if not derivatives:
+        return corrected
+    Kp2 = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3))  # 2 dK / d r^2
+    cx_ax = 1.0 + K + ax * ax * Kp2 + 6 * p1 * ax + 2 * p2 * ay
+    cx_ay = ax * ay * Kp2 + 2 * p1 * ay + 2 * p2 * ax
+    cy_ax = cx_ay
+    cy_ay = 1.0 + K + ay * ay * Kp2 + 2 * p1 * ax + 6 * p2 * ay
+    one = 1.0 + b1
+    d_measured = np.stack([np.stack([cx_ax * one, cx_ax * b2 + cx_ay], -1),
+                           np.stack([cy_ax * one, cy_ax * b2 + cy_ay], -1)], -2)
+    d_coefficients = np.stack([
+        np.stack([ax * r2, ax * r2**2, ax * r2**3, r2 + 2 * ax * ax, 2 * ax * ay, cx_ax * dx, cx_ax * dy], -1),
+        np.stack([ay * r2, ay * r2**2, ay * r2**3, 2 * ax * ay, r2 + 2 * ay * ay, cy_ax * dx, cy_ax * dy], -1),
+    ], -2)
+    return corrected, d_measured, d_coefficients
 
 
 @dataclass(frozen=True, eq=False)
@@ -259,6 +314,14 @@ class Camera(_Parameters):
         returns (..., n, 2).
         """
         return _projection(self, R, center, XYZ)[-1]
+
+    def correction_jacobian(self, xy):
+        """``d corrected / d measured`` (..., 2, 2) at measured image coordinates ``xy`` (..., 2) (the identity
+        without distortion): the weights of observations that enter through corrected coordinates."""
+        xy = np.asarray(xy, dtype=float)
+        if self.distortion is None:
+            return np.broadcast_to(np.eye(2), xy.shape + (2,)).copy()
+        return self.distortion.correct(xy - self._at_points()[1], derivatives=True)[1]
 
     def corrected(self, xy):
         """Measured image coordinates (..., 2) corrected for distortion (photogrammetric model): ``xy``

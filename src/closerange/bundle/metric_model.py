@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..camera import Brown, Camera
+from ..camera import Brown, Camera, backward_correction
 from ..exceptions import InputError
 from ..rotation import exp_so3
 
@@ -51,7 +51,8 @@ def camera_from_vector(values):
 
 
 def brown_correction(d, camera):
-    """Brown's backward correction and its derivatives (docs/CONVENTIONS.md), batched.
+    """Brown's backward correction and its derivatives on the bundle's camera vectors, batched:
+    :func:`closerange.camera.backward_correction` with the coefficients ``camera[..., 3:]``.
 
     Parameters
     ----------
@@ -74,29 +75,7 @@ def brown_correction(d, camera):
     >>> c.round(12).tolist()  # 10 + 10 * 1e-4 * 100
     [10.1, 0.0]
     """
-    d = np.asarray(d, dtype=float)
-    c = np.asarray(camera, dtype=float)
-    k1, k2, k3, p1, p2, b1, b2 = (c[..., i] for i in range(3, 10))
-    dx, dy = d[..., 0], d[..., 1]
-    ax = (1.0 + b1) * dx + b2 * dy
-    ay = dy
-    r2 = ax * ax + ay * ay
-    K = r2 * (k1 + r2 * (k2 + r2 * k3))
-    Kp2 = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3))  # 2 dK / d r^2
-    cx = ax * (1.0 + K) + p1 * (r2 + 2 * ax * ax) + 2 * p2 * ax * ay
-    cy = ay * (1.0 + K) + 2 * p1 * ax * ay + p2 * (r2 + 2 * ay * ay)
-    cx_ax = 1.0 + K + ax * ax * Kp2 + 6 * p1 * ax + 2 * p2 * ay
-    cx_ay = ax * ay * Kp2 + 2 * p1 * ay + 2 * p2 * ax
-    cy_ax = cx_ay
-    cy_ay = 1.0 + K + ay * ay * Kp2 + 2 * p1 * ax + 6 * p2 * ay
-    one = 1.0 + b1
-    d_measured = np.stack([np.stack([cx_ax * one, cx_ax * b2 + cx_ay], -1),
-                           np.stack([cy_ax * one, cy_ax * b2 + cy_ay], -1)], -2)
-    d_parameters = np.stack([
-        np.stack([ax * r2, ax * r2**2, ax * r2**3, r2 + 2 * ax * ax, 2 * ax * ay, cx_ax * dx, cx_ax * dy], -1),
-        np.stack([ay * r2, ay * r2**2, ay * r2**3, 2 * ax * ay, r2 + 2 * ay * ay, cy_ax * dx, cy_ax * dy], -1),
-    ], -2)
-    return np.stack([cx, cy], -1), d_measured, d_parameters
+    return backward_correction(d, np.asarray(camera, dtype=float)[..., 3:], derivatives=True)
 
 
 def brown_inverse(corrected, camera, strict=True):
