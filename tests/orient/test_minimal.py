@@ -1,9 +1,10 @@
-"""The minimal closed forms of orient._minimal: every solution checked against the truth, its own
+"""The minimal closed forms of closerange.orient.minimal: every solution checked against the truth, its own
 equations and a peer (PoseLib: Stewenius' 5-point solver and Lambda Twist), near-degenerate cases."""
 import numpy as np
 import poselib
 
-from closerange.orient._minimal import five_point_essential, p3p, ranked_distinct
+from closerange.orient.minimal import five_point_essential, p3p, ranked_distinct, umeyama
+from closerange.rotation import from_angles
 from closerange.orient.relative import homography_candidates
 
 from .test_relative import plane_scene
@@ -178,3 +179,41 @@ def test_ranked_distinct_orders_and_drops_duplicates_per_problem():
     # a tuple of keys: the first decides, the second breaks ties
     ranked = ranked_distinct(x, problem, 3, usable, (np.array([1, 0, 1, 0, 0, 0]), score), 1e-9)
     assert ranked[0].tolist() == [1, 0, -1, -1]  # 2 is 1 again, found after it
+
+
+# ---------------------------------------------------------------- Umeyama
+
+
+def test_umeyama_recovers_similarity_rotation_and_reflection_weighted_and_batched():
+    rng = np.random.default_rng(7)
+    source = rng.normal(size=(5, 9, 3))
+    R = from_angles(*rng.uniform(-np.pi, np.pi, (3, 5)))  # (5, 3, 3), any rotation
+    s, t = rng.uniform(0.1, 10.0, 5), rng.normal(scale=100.0, size=(5, 3))
+    target = t[:, None] + s[:, None, None] * np.einsum("pij,pnj->pni", R, source)
+    w = rng.uniform(0.0, 2.0, (5, 9))
+    scale, R_fit, t_fit = umeyama(source, target, w)
+    np.testing.assert_allclose(scale, s, rtol=1e-13)
+    np.testing.assert_allclose(R_fit, R, atol=1e-13)
+    np.testing.assert_allclose(t_fit, t, rtol=1e-12, atol=1e-11)
+    # Kabsch: s held at 1, rotation and translation of a rigid copy
+    rigid = t[:, None] + np.einsum("pij,pnj->pni", R, source)
+    one, R_rigid, t_rigid = umeyama(source, rigid, scale=False)
+    assert (one == 1).all() and np.abs(R_rigid - R).max() < 1e-13 and np.abs(t_rigid - t).max() < 1e-11
+    # a mirror image: the best orthogonal matrix with det -1 is the reflection itself, with the true scale
+    F = np.diag([1.0, -1.0, 1.0])
+    mirrored = t[:, None] + s[:, None, None] * np.einsum("pij,pnj->pni", R @ F, source)
+    scale, M, t_fit = umeyama(source, mirrored, w, reflection=True)
+    np.testing.assert_allclose(np.linalg.det(M), -1.0, rtol=1e-14)
+    np.testing.assert_allclose(M, R @ F, atol=1e-13)
+    np.testing.assert_allclose(scale, s, rtol=1e-13)
+    # weights: a point of weight 0 does not count, however wrong
+    wrong = target.copy()
+    wrong[:, 0] += 50.0
+    w[:, 0] = 0.0
+    np.testing.assert_allclose(umeyama(source, wrong, w)[1], R, atol=1e-13)
+    # one problem, no batch; NaN points give NaN, not an error
+    assert umeyama(source[0], target[0])[1].shape == (3, 3)
+    bad = source.copy()
+    bad[2, 3] = np.nan
+    R_bad = umeyama(bad, target)[1]
+    assert np.isnan(R_bad[2]).all() and np.isfinite(R_bad[[0, 1, 3, 4]]).all()

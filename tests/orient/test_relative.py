@@ -10,15 +10,14 @@ from scipy.spatial.transform import Rotation
 from closerange import Brown, Camera
 from closerange.exceptions import DegenerateGeometryError, InputError
 from closerange.lsq import Options, adjust
+from closerange.orient.minimal import five_point_essential
 from closerange.orient.relative import (
     CoplanarityModel,
-    _correction_jacobian,
     coplanarity,
     essential_candidates,
     homography_candidates,
     relative_orientation,
 )
-from closerange.orient._minimal import five_point_essential
 from closerange.rotation import from_angles, to_angles
 from closerange.simulate.house import house
 
@@ -154,7 +153,7 @@ def test_weights_use_the_gradient_by_the_four_measured_coordinates_with_distorti
     def model(z, sigma=1.0):  # z = (x1, y1, x2, y2) of every point
         z = z.reshape(-1, 4)
         return CoplanarityModel(cam1.image_vectors(z[:, :2]), cam2.image_vectors(z[:, 2:]),
-                                _correction_jacobian(cam1, z[:, :2]), _correction_jacobian(cam2, z[:, 2:]), sigma, 1.0)
+                                cam1.correction_jacobian(z[:, :2]), cam2.correction_jacobian(z[:, 2:]), sigma, 1.0)
 
     def gradient(z):  # block diagonal: F_i depends on the four coordinates of point i only
         g = model(z).observation_gradient(x)

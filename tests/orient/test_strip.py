@@ -4,7 +4,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from closerange.exceptions import DegenerateGeometryError, InputError
-from closerange.orient.strip import _ScaleModel, bridge, form_strip
+from closerange.orient.strip import ScaleModel, bridge, form_strip
 from helpers import assert_jacobian
 
 RNG = np.random.default_rng(42)
@@ -37,7 +37,7 @@ def test_bridging_recovers_the_scale_and_its_jacobian():
     assert b.scale == pytest.approx(bases[1] / bases[0], rel=1e-13)
     assert np.abs(b.residuals).max() < 1e-12
     assert int(b.adjustment.redundancy) == 7 * 3 - 1
-    model = _ScaleModel(left, right, *pairs[0])
+    model = ScaleModel(left, right, *pairs[0])
     assert_jacobian(lambda k: -model.linearize(k)[0], lambda k: model.linearize(k)[1], np.array([0.7]))
     assert "scale k" in b.summary()
 

@@ -195,3 +195,24 @@ def test_a_mirrored_network_with_3d_control_is_refused_with_the_fix(mirror):
                                                       r"point up.*right-handed"):
         orient_network(ImagePoints(net.image_ids, net.point_ids, xy), [net.camera] * 8, (ctrl, control),
                        sigma=net.sigma_mm)
+
+
+@pytest.mark.parametrize("flip", [[1.0, 1.0, 1.0], [1.0, 1.0, -1.0]], ids=["as given", "left-handed"])
+def test_observed_centres_in_a_left_handed_frame_are_refused_not_fitted(flip):
+    """No control points: the model frame of the best pair carried onto observed centres (GNSS). A left-handed
+    frame of the centres only a reflection fits; refused with the fix, where a similarity would leave the
+    centres metres off."""
+    from closerange.exceptions import DegenerateGeometryError
+    net = ring_network(images=12, points=150, seed=4)
+    given = net.centers * flip
+    run = lambda: orient_network(ImagePoints(net.image_ids, net.point_ids, net.image_points(0.0)),  # noqa: E731
+                                 [net.camera] * 12, (np.zeros(0, int), np.zeros((0, 3))), sigma=net.sigma_mm,
+                                 centers=(list(range(12)), given))
+    if flip[2] > 0:
+        o = run()
+        assert o.frame == "object" and o.oriented.all()
+        np.testing.assert_allclose(o.centers, net.centers, atol=1e-9)
+    else:
+        with pytest.raises(DegenerateGeometryError, match=r"the network is mirrored against the control frame: a "
+                                                          r"reflection fits .* with RMS .*right-handed"):
+            run()

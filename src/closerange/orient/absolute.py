@@ -35,6 +35,7 @@ from .._util.checks import points, spread
 from ..exceptions import DegenerateGeometryError, InputError
 from ..lsq import Estimate, adjust, checked_options, deferred, in_problem
 from ..rotation import angles_jacobian, orthogonality, to_angles
+from .minimal import umeyama
 
 __all__ = [
     "Similarity",
@@ -217,7 +218,7 @@ def similarity_start(model, object, weights=None):
     (4.0, [1.0, 2.0, 3.0], True)
     """
     model_points, object_points, w = _validate(model, object, weights)
-    return _closed_form(model_points, object_points, _point_weights(w))
+    return umeyama(model_points, object_points, _point_weights(w))
 
 
 def refine_similarity(model, object, start, weights=None, options=None):
@@ -310,7 +311,7 @@ def absolute_orientation(model, object, weights=None, options=None):
     ([120.0, -50.0, 170.0], 8)
     """
     model_points, object_points, w = _validate(model, object, weights)
-    scale, R, translation = _closed_form(model_points, object_points, _point_weights(w))
+    scale, R, translation = umeyama(model_points, object_points, _point_weights(w))
     return _refine(model_points, object_points, w, scale, R, translation, checked_options(options))
 
 
@@ -321,23 +322,6 @@ def _point_weights(w):
 
 def _centroids(points, wp):
     return np.einsum("...n,...ni->...i", wp, points) / wp.sum(axis=-1)[..., None]
-
-
-def _closed_form(model_points, object_points, wp):
-    mean_model = _centroids(model_points, wp)
-    mean_object = _centroids(object_points, wp)
-    dm = model_points - mean_model[..., None, :]
-    do = object_points - mean_object[..., None, :]
-    total = wp.sum(axis=-1)
-    cross = np.einsum("...n,...ni,...nj->...ij", wp, do, dm) / total[..., None, None]
-    var_model = np.einsum("...n,...ni,...ni->...", wp, dm, dm) / total
-    U, D, Vt = np.linalg.svd(cross)
-    sign = np.where(np.linalg.det(U) * np.linalg.det(Vt) < 0, -1.0, 1.0)
-    S = np.stack([np.ones_like(sign), np.ones_like(sign), sign], axis=-1)
-    R = (U * S[..., None, :]) @ Vt
-    scale = (D * S).sum(axis=-1) / var_model
-    translation = mean_object - scale[..., None] * np.einsum("...ij,...j->...i", R, mean_model)
-    return scale, R, translation
 
 
 def _refine(model_points, object_points, w, scale, R, translation, options):

@@ -272,16 +272,21 @@ def homogeneous_dlt(source, target, gram=False):
 
 
 def hartley_conditioning(points):
-    """Hartley conditioning of (m, n, d) points: (conditioned points, T (m, d+1, d+1))."""
+    """Hartley's conditioning of points (..., n, d): centroid 0, mean distance from it ``sqrt(d)``.
+
+    Returns the conditioned points (..., n, d) and ``T`` (..., d + 1, d + 1) with ``(conditioned, 1) = T (points,
+    1)``, the one conditioning of every linear estimate here (the DLT, homographies, essential matrices, the
+    general bundle's projective start). Hartley (1997), IEEE PAMI 19(6).
+    """
     d = points.shape[-1]
-    mean = points.mean(axis=1)
-    centred = points - mean[:, None]
-    scale = np.sqrt(d) / np.sqrt(np.einsum("mni,mni->mn", centred, centred)).mean(axis=1)
-    T = np.zeros((len(points), d + 1, d + 1))
-    T[:, _DIAGONAL[d], _DIAGONAL[d]] = scale[:, None]
-    T[:, :d, d] = -scale[:, None] * mean
-    T[:, d, d] = 1.0
-    return centred * scale[:, None, None], T
+    mean = points.mean(axis=-2)
+    centred = points - mean[..., None, :]
+    scale = np.sqrt(d) / np.sqrt(np.einsum("...ni,...ni->...n", centred, centred)).mean(axis=-1)
+    T = np.zeros(points.shape[:-2] + (d + 1, d + 1))
+    T[..., _DIAGONAL[d], _DIAGONAL[d]] = scale[..., None]
+    T[..., :d, d] = -scale[..., None] * mean
+    T[..., d, d] = 1.0
+    return centred * scale[..., None, None], T
 
 
 _DIAGONAL = {d: np.arange(d) for d in (1, 2, 3)}

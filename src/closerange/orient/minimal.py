@@ -361,8 +361,8 @@ def umeyama(source, target, weights=None, scale=True, reflection=False):
     >>> round(float(s), 9), t.round(9).tolist(), bool(np.allclose(R_fit, R))
     (4.0, [1.0, 2.0, 3.0], True)
     >>> s, M, t = umeyama(source, source @ np.diag([1.0, 1, -1]), reflection=True)  # a mirror image
-    >>> round(float(s), 9), M.round(9).tolist()
-    (1.0, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]])
+    >>> round(float(s), 9), np.diagonal(M).round(9).tolist(), bool(np.allclose(M, np.diag([1.0, 1, -1])))
+    (1.0, [1.0, 1.0, -1.0], True)
     """
     Q, P = np.asarray(source, dtype=float), np.asarray(target, dtype=float)
     w = np.ones(np.broadcast_shapes(Q.shape, P.shape)[:-1]) if weights is None else np.asarray(weights, dtype=float)

@@ -42,7 +42,7 @@ candidate that puts them in front of both images (image-space depth ``u_z <
 Five to seven points (the five independent unknowns are determined by five
 points; von Gruber's six are the textbook case) start from the minimal
 5-point essential matrix (Nister 2004, Stewenius et al. 2006;
-:func:`._minimal.five_point_essential`, least squares in its null space for
+:func:`.minimal.five_point_essential`, least squares in its null space for
 6 and 7 points): up to ten real solutions, each split into the orientation
 with the most points in front. With exactly 5 points the adjustment has no
 redundancy: every solution with every point in front is refined and
@@ -81,7 +81,8 @@ from ..camera import Camera
 from ..exceptions import DatumDefectError, DegenerateGeometryError, InputError
 from ..lsq import Estimate, adjust, checked_options, deferred, in_problem
 from ..rotation import angles_jacobian, cross, orthogonality, orthonormalize, to_angles
-from ._minimal import five_point_essential, per_problem, ranked_distinct
+from .dlt import hartley_conditioning
+from .minimal import five_point_essential, per_problem, ranked_distinct
 
 __all__ = [
     "RelativeOrientation",
@@ -290,15 +291,9 @@ class CoplanarityModel:
 
 
 def _conditioned(v):
-    """Hartley conditioning: points ``m = T (p, 1)``, ``p = v_xy / v_z``, centroid 0, mean distance sqrt 2."""
-    p = v[..., :2] / v[..., 2:]
-    d = p - p.mean(axis=-2)[..., None, :]
-    s = np.sqrt(2.0) / np.linalg.norm(d, axis=-1).mean(axis=-1)
-    T = np.zeros(v.shape[:-2] + (3, 3))
-    T[..., 0, 0] = T[..., 1, 1] = s
-    T[..., :2, 2] = -s[..., None] * p.mean(axis=-2)
-    T[..., 2, 2] = 1.0
-    return np.concatenate([s[..., None, None] * d, np.ones(d.shape[:-1] + (1,))], axis=-1), T
+    """Homogeneous conditioned points ``m = T (p, 1)`` of ``p = v_xy / v_z`` (:func:`.dlt.hartley_conditioning`)."""
+    m, T = hartley_conditioning(v[..., :2] / v[..., 2:])
+    return np.concatenate([m, np.ones(m.shape[:-1] + (1,))], axis=-1), T
 
 
 def _null_vector(A):
@@ -578,12 +573,7 @@ def relative_orientation(xy1, xy2, camera1, camera2=None, base=1.0, sigma=None, 
     batch, n = xy1.shape[:-2], xy1.shape[-2]
     P = int(np.prod(batch, dtype=int))
     v1, v2 = camera1.image_vectors(xy1), camera2.image_vectors(xy2)
-    for name, v in (("xy1", v1), ("xy2", v2)):
-        centred = v[..., :2] - v[..., :2].mean(axis=-2)[..., None, :]
-        sv = np.linalg.svd(centred, compute_uv=False)
-        _raise_first(sv[..., 1] <= RANK_TOLERANCE * sv[..., 0], batch, DegenerateGeometryError,
-                     lambda where: f"the points of {name} are collinear{where}: relative orientation "
-                     "needs points spread over the image")
+    _check_spread(v1, v2, batch)
     f2 = np.broadcast_to(camera2.f, batch)  # the right image's principal distance, per problem
     r_rotation = _rotation_transfer(v1, v2, f2, batch)
     if n >= LINEAR_POINTS:  # one start per problem, two for coplanar points
@@ -592,34 +582,63 @@ def relative_orientation(xy1, xy2, camera1, camera2=None, base=1.0, sigma=None, 
     else:  # every promising solution of the 5-point essential matrix
         R0, B0, active = _minimal_starts(v1, v2, f2[..., None])
         coplanar = np.zeros(batch, dtype=bool)
-    K = active.shape[-1]
 
     # refine every start in one call of the engine
     starts = np.flatnonzero(active.reshape(-1))
-    problem = starts // K
-    J1, J2 = _correction_jacobian(camera1, xy1), _correction_jacobian(camera2, xy2)
+    problem = starts // active.shape[-1]
+    J1, J2 = (None if c.distortion is None else c.correction_jacobian(xy) for c, xy in ((camera1, xy1), (camera2, xy2)))
     sigma_n = np.broadcast_to(sigma, batch + (n,))
+    take = (lambda a: None if a is None else a.reshape((P,) + a.shape[len(batch):])[problem])
+    every = CoplanarityModel(take(v1), take(v2), take(J1), take(J2), take(sigma_n), take(base))
+    adj, front = _refine(every, R0.reshape(-1, 3, 3)[starts], B0.reshape(-1, 3)[starts] * take(base)[:, None], options)
+    rms, f2 = _rms_fit(adj, problem, sigma_n), take(f2)
+    exact, usable, chosen = _best(adj, front, starts, problem, active.shape, rms, f2, _rms(r_rotation, sigma, 3), batch)
+    alternatives, alternatives_sigma0 = _alternatives(adj, problem, chosen, exact, usable, rms, f2, take(base), batch)
+    chosen_adj = _take(adj, chosen, batch)
+    return RelativeOrientation(
+        R=chosen_adj.x[..., 3:].reshape(batch + (3, 3)), baseline=chosen_adj.x[..., :3],
+        sigma0=chosen_adj.sigma0, cov=chosen_adj.cov, cofactor=chosen_adj.cofactor,
+        residuals=chosen_adj.residuals * np.sqrt(chosen_adj.weights) * sigma_n,
+        iterations=chosen_adj.iterations, converged=chosen_adj.converged,
+        termination=deferred(lambda: chosen_adj.termination), adjustment=chosen_adj, coplanar=coplanar,
+        alternatives=alternatives, alternatives_sigma0=alternatives_sigma0,
+    )
 
-    def model(k):
-        take = (lambda a: None if a is None else a.reshape((P,) + a.shape[len(batch):])[problem[k]])
-        return CoplanarityModel(take(v1), take(v2), take(J1), take(J2), take(sigma_n), take(base))
 
-    adj, front = _refine(model, R0.reshape(-1, 3, 3)[starts], B0.reshape(-1, 3)[starts] * base.reshape(P, 1)[problem],
-                         options)
+def _check_spread(v1, v2, batch):
+    """A DegenerateGeometryError for the first problem whose left or right image points are collinear."""
+    for name, v in (("xy1", v1), ("xy2", v2)):
+        centred = v[..., :2] - v[..., :2].mean(axis=-2)[..., None, :]
+        sv = np.linalg.svd(centred, compute_uv=False)
+        _raise_first(sv[..., 1] <= RANK_TOLERANCE * sv[..., 0], batch, DegenerateGeometryError,
+                     lambda where: f"the points of {name} are collinear{where}: relative orientation "
+                     "needs points spread over the image")
 
-    # five points: a solution that fits exactly counts even where the engine met singular normal
-    # equations (two solutions of the 5-point system about to merge, near a critical configuration)
-    r = adj.residuals * np.sqrt(adj.weights) * sigma_n.reshape(P, n)[problem]  # Sampson distances, mm
-    rms = np.sqrt((r * r).mean(axis=-1))
-    f2 = f2.reshape(P)[problem]
-    exact = (rms <= SAME_FIT * f2) & (n == MINIMAL_POINTS)
+
+def _rms_fit(adj, problem, sigma_n):
+    """RMS Sampson distance (mm) of every refined start (k,) over its problem's points."""
+    P, n = int(np.prod(sigma_n.shape[:-1], dtype=int)), sigma_n.shape[-1]
+    r = adj.residuals * np.sqrt(adj.weights) * sigma_n.reshape(P, n)[problem]
+    return np.sqrt((r * r).mean(axis=-1))
+
+
+def _best(adj, front, starts, problem, slots, rms, f2, rotation_rms, batch):
+    """The solution of each problem: every point in front, converged (or exact), smallest ``v^T P v``.
+
+    With five points a solution that fits exactly counts even where the engine met singular normal equations
+    (two solutions of the 5-point system about to merge, near a critical configuration). ``slots`` (..., K):
+    the batch and the starts per problem; ``rms`` and ``f2`` (k,) of the starts (:func:`_rms_fit`, the right
+    image's principal distance); ``rotation_rms`` (...,) of a rotation alone (:func:`_rotation_transfer`).
+    Returns ``exact`` and ``usable`` (k,) of the refined starts and the index of the chosen one of each problem
+    (P,); raises where a problem has none, or where a rotation alone explains the points.
+    """
+    P, K = int(np.prod(slots[:-1], dtype=int)), slots[-1]
+    exact = (rms <= SAME_FIT * f2) & (adj.residuals.shape[-1] == MINIMAL_POINTS)
     accepted = ~adj.singular | exact
     dead = np.bincount(problem, weights=accepted, minlength=P) == 0
     _raise_first(dead.reshape(batch), batch, DatumDefectError,
                  lambda where: f"relative orientation{where}: the normal equations are singular "
                  "(the points do not determine the orientation)")
-
-    # per problem: every point in front, converged (or exact), smallest v^T P v
     slot = np.full(K * P, -1)
     slot[starts] = np.arange(len(starts))
     slot = slot.reshape(P, K)
@@ -629,9 +648,8 @@ def relative_orientation(xy1, xy2, camera1, camera2=None, base=1.0, sigma=None, 
     vtpv = np.where((slot >= 0) & np.isfinite(adj.vtpv[slot]), adj.vtpv[slot], np.inf)
     best = np.lexsort((vtpv, np.where(valid, rank[slot], 3)), axis=-1)[:, 0]
     rows = np.arange(P)
-    chosen = slot[rows, best]
     # a rotation alone transfers image 1 to image 2 within the noise (sqrt 2 sigma0 per coordinate)
-    pure = _rms(r_rotation, sigma, 3).reshape(P) <= ROTATION_RATIO * np.sqrt(2.0) * adj.sigma0[chosen]
+    pure = rotation_rms.reshape(P) <= ROTATION_RATIO * np.sqrt(2.0) * adj.sigma0[slot[rows, best]]
     _raise_first(pure.reshape(batch), batch, DegenerateGeometryError, lambda where: _PURE_ROTATION.format(where=where))
     if not valid[rows, best].all():
         p = int(np.flatnonzero(~valid[rows, best])[0])
@@ -641,14 +659,20 @@ def relative_orientation(xy1, xy2, camera1, camera2=None, base=1.0, sigma=None, 
             f"{', '.join(map(str, np.flatnonzero(~front[k])[:10]))} are behind an image with the best one "
             "(mismatched points, or points from both sides of the baseline)"
         )
-    # the other solutions: the second of coplanar points; with 5 points every one; with 6 or 7
-    # those that fit the points as well as the best (as for coplanar or critical points)
+    return exact, usable, slot[rows, best]
+
+
+def _alternatives(adj, problem, chosen, exact, usable, rms, f2, base, batch):
+    """The other solutions of each problem as lists ``[(R, baseline)]`` and their sigma0, batch-shaped: the
+    second of coplanar points; with 5 points every one; with 6 or 7 those that fit the points as well as the
+    best (as for coplanar or critical points); each distinct one once, by rank and ``v^T P v``."""
+    P, n = len(chosen), adj.residuals.shape[-1]
+    rank = np.where(adj.converged, 0, np.where(exact, 1, 2))
     second = usable & (adj.converged | exact)
     if LINEAR_POINTS > n > MINIMAL_POINTS:
         second &= rms <= FIT_RATIO * rms[chosen][problem] + SAME_FIT * f2
     same = SAME_SOLUTION if n >= LINEAR_POINTS else SAME_MINIMAL
-    tolerance = same * np.concatenate([np.repeat(base.reshape(P)[problem, None], 3, axis=1),
-                                       np.ones((len(problem), 9))], axis=1)
+    tolerance = same * np.concatenate([np.repeat(base[:, None], 3, axis=1), np.ones((len(problem), 9))], axis=1)
     ranked = ranked_distinct(adj.x, problem, P, second, (rank, adj.vtpv), tolerance)
     alternatives = np.empty(P, dtype=object)
     alternatives_sigma0 = np.empty(P, dtype=object)
@@ -656,16 +680,9 @@ def relative_orientation(xy1, xy2, camera1, camera2=None, base=1.0, sigma=None, 
         others = [k for k in ranked[p] if k >= 0 and k != chosen[p]]
         alternatives[p] = [(adj.x[k, 3:].reshape(3, 3), adj.x[k, :3]) for k in others]
         alternatives_sigma0[p] = [float(adj.sigma0[k]) for k in others]
-    chosen_adj = _take(adj, chosen, batch)
-    return RelativeOrientation(
-        R=chosen_adj.x[..., 3:].reshape(batch + (3, 3)), baseline=chosen_adj.x[..., :3],
-        sigma0=chosen_adj.sigma0, cov=chosen_adj.cov, cofactor=chosen_adj.cofactor,
-        residuals=chosen_adj.residuals * np.sqrt(chosen_adj.weights) * sigma_n,
-        iterations=chosen_adj.iterations, converged=chosen_adj.converged,
-        termination=deferred(lambda: chosen_adj.termination), adjustment=chosen_adj, coplanar=coplanar,
-        alternatives=alternatives.reshape(batch).tolist() if batch else alternatives[0],
-        alternatives_sigma0=alternatives_sigma0.reshape(batch).tolist() if batch else alternatives_sigma0[0],
-    )
+    if not batch:
+        return alternatives[0], alternatives_sigma0[0]
+    return alternatives.reshape(batch).tolist(), alternatives_sigma0.reshape(batch).tolist()
 
 
 def _rotation_transfer(v1, v2, f2, batch):
@@ -679,7 +696,7 @@ def _rotation_transfer(v1, v2, f2, batch):
 
 
 def _minimal_starts(v1, v2, f2):
-    """Starts from the 5-point essential matrices (:func:`._minimal.five_point_essential`), for
+    """Starts from the 5-point essential matrices (:func:`.minimal.five_point_essential`), for
     fewer than ``LINEAR_POINTS`` points; ten slots per problem.
 
     Each real solution is split into its four orientations, and the one with the most points in
@@ -739,30 +756,18 @@ def _starts(v1, v2, r_rotation):
     return coplanar, R, B
 
 
-def _refine(model, R0, B0, options):
-    """The engine on all starts ``R0`` (k, 3, 3), ``B0`` (k, 3) at once; ``model(index)``
-    builds the observation equations of those starts. Returns the result and which points
-    each solution puts in front of both images (k, n). Singular normal equations stop a
-    start without an error (``adj.singular``).
+def _refine(every, R0, B0, options):
+    """The engine on all starts ``R0`` (k, 3, 3), ``B0`` (k, 3) at once, ``every`` the observation equations
+    of those starts. Returns the result and which points each solution puts in front of both images (k, n).
+    Singular normal equations stop a start without an error (``adj.singular``).
     """
     x0 = np.concatenate([B0, R0.reshape(-1, 9)], axis=-1)
-    every = model(slice(None))
     adj = adjust(every, x0, options, raise_singular=False)
     return adj, _in_front(adj.x[:, 3:].reshape(-1, 3, 3), adj.x[:, :3], every.v1, every.v2)
 
 
 def _unit(v):
     return v / np.linalg.norm(v, axis=-1)[..., None]
-
-
-def _correction_jacobian(camera, xy):
-    """``d corrected / d measured`` (..., n, 2, 2) by central differences, None without distortion."""
-    if camera.distortion is None:
-        return None
-    h = 1e-6 * np.asarray(camera.f)[..., None, None]
-    cols = [(camera.image_vectors(xy + h * e)[..., :2] - camera.image_vectors(xy - h * e)[..., :2]) / (2 * h)
-            for e in np.eye(2)]
-    return np.stack(cols, axis=-1)
 
 
 def _take(adj, index, batch):

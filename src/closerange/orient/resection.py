@@ -64,7 +64,7 @@ from ..camera import Camera, collinearity
 from ..exceptions import DatumDefectError, DegenerateGeometryError, InputError
 from .._util.checks import points, spread
 from . import _kernels
-from ._minimal import p3p, per_problem, ranked_distinct
+from .minimal import p3p, per_problem, ranked_distinct
 from .dlt import homogeneous_dlt
 
 __all__ = [

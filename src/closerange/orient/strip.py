@@ -31,11 +31,12 @@ import numpy as np
 from ..exceptions import DegenerateGeometryError, InputError
 from ..lsq import Adjustment, Options, adjust
 
-__all__ = ["bridge", "Bridging", "form_strip", "Strip"]
+__all__ = ["bridge", "Bridging", "ScaleModel", "form_strip", "Strip"]
 
 
-class _ScaleModel:
-    """Eq. 14 with one unknown k: observed X_j - B_j, computed k R_j X_{j+1}."""
+class ScaleModel:
+    """Observation equations of eq. 14 for the engine (:class:`closerange.lsq.Model`), one unknown ``k``:
+    observed ``X_left - B`` (..., 3 n), computed ``k R X_right``; no conditions. As :func:`bridge` builds it."""
 
     title = "bridging of models (Lu Jue eq. 14)"
     names = ("k",)
@@ -113,7 +114,7 @@ def bridge(left_points, right_points, R, baseline, options=None):
         raise InputError("bridging: model points contain NaN or infinite values")
     R = np.asarray(R, dtype=float)
     baseline = np.asarray(baseline, dtype=float)
-    model = _ScaleModel(left_points, right_points, R, baseline)
+    model = ScaleModel(left_points, right_points, R, baseline)
     batch = np.broadcast_shapes(model.observed.shape[:-1], R.shape[:-2], baseline.shape[:-1])
     # linear in k: the least-squares value is the start, one step confirms it
     num = np.einsum("...n,...n->...", model.rotated, model.observed)

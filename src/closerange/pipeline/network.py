@@ -15,6 +15,7 @@ from ..exceptions import CloserangeError, DegenerateGeometryError, InputError
 from ..orient.absolute import absolute_orientation
 from ..orient.dlt import dlt
 from ..orient.intersection import intersect_rays
+from ..orient.minimal import umeyama
 from ..orient.planar import MIN_VIEWS_PRINCIPAL_POINT, planar_interior_orientation
 from ..orient.relative import relative_orientation
 from ..orient.resection import resection
@@ -465,18 +466,14 @@ MIRROR_FIX = ("image y must point up (pixels: y = -row * pixel_size, which units
 
 
 def _check_handedness(model, control, similarity, names):
-    """Refuse a model that only a reflection carries onto the control points (Umeyama with det = -1)."""
+    """Refuse a model that a reflection carries onto the control points :data:`MIRROR_RATIO` times better (RMS)
+    than the similarity does (:func:`closerange.orient.minimal.umeyama` with ``det = -1``)."""
     if len(model) < 4 or _collinear(control, "object", planar=COPLANAR) is not None:
         return
-    a, b = model - model.mean(axis=0), control - control.mean(axis=0)
-    U, s, Vt = np.linalg.svd(b.T @ a)
-    mirror = U @ np.diag([1.0, 1.0, -1.0]) @ Vt
-    if np.linalg.det(mirror) > 0:  # the best rotation is the one with the other determinant
-        return
-    scale = np.sum(s * [1, 1, -1]) / np.sum(a ** 2) if np.linalg.det(U @ Vt) > 0 else np.sum(s) / np.sum(a ** 2)
-    rms_mirror = np.sqrt(np.mean(np.sum((b - scale * a @ mirror.T) ** 2, axis=1)))
+    scale, mirror, translation = umeyama(model, control, reflection=True)
+    rms_mirror = np.sqrt(np.mean(np.sum((control - translation - scale * model @ mirror.T) ** 2, axis=1)))
     rms = np.sqrt(np.mean(np.sum(similarity.residuals ** 2, axis=-1)))
-    if rms > MIRROR_RATIO * max(rms_mirror, 1e-12 * np.abs(b).max()):
+    if rms > MIRROR_RATIO * max(rms_mirror, 1e-12 * np.abs(control - control.mean(axis=0)).max()):
         raise DegenerateGeometryError(
             f"the network is mirrored against the control frame: a reflection fits control points "
             f"{_listed(names, 6)} with RMS {rms_mirror:.3g}, a similarity only with {rms:.3g}; {MIRROR_FIX}")
