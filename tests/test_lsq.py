@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from closerange.exceptions import DatumDefectError, InputError
-from closerange.lsq import Options, adjust
+from closerange.lsq import Options, Termination, adjust
 
 RNG = np.random.default_rng(7)
 
@@ -143,10 +143,12 @@ def test_non_convergence_is_reported_not_raised():
     assert res.iterations == 2
     assert np.isfinite(res.last_correction) and res.last_correction > 0
     assert "not converged after 2 iterations" in str(res.termination)
+    assert res.termination_type is Termination.MAX_ITERATIONS and not res.termination_type.converged
     assert "not converged" in res.summary()
     full = adjust(Circle(pts), np.array([1.6, -0.4, 1.5]))
     assert full.converged
     np.testing.assert_allclose(full.x, [1.0, -1.0, 2.0], atol=1e-12)
+    assert full.termination_type is Termination.CONVERGED and full.termination.startswith("converged: |dx|")
 
 
 def test_summary_and_statistics_are_consistent():
@@ -173,6 +175,8 @@ def test_singular_problems_of_a_batch_can_be_flagged_instead():
     np.testing.assert_array_equal(res.singular, [False, True, False, False])
     np.testing.assert_array_equal(res.converged, [True, False, True, True])
     assert "singular normal equations" in res.termination[1]
+    assert res.termination_type.shape == (4,) and list(res.termination_type) == [
+        Termination.CONVERGED, Termination.SINGULAR, Termination.CONVERGED, Termination.CONVERGED]
     assert np.isnan(res.cofactor[1]).all() and np.isfinite(res.cofactor[[0, 2, 3]]).all()
     for k in (0, 2, 3):
         np.testing.assert_allclose(res.x[k], adjust(Linear(A[k], y[k]), np.zeros(3)).x, rtol=1e-12)
@@ -197,3 +201,19 @@ def test_the_termination_of_a_result_is_made_on_first_access():
 
     fresh = Estimate(1.0, None, None, None, 1, True, deferred(lambda: "made"), None)
     assert pickle.loads(pickle.dumps(fresh)).termination == "made" and copy.deepcopy(fresh).termination == "made"
+
+
+def test_termination_type_of_a_batch_agrees_with_converged_and_the_text():
+    t = np.linspace(0, 6, 20)
+    pts = np.stack([np.cos(t), np.sin(t)], -1) * 2.0 + [1.0, -1.0]
+    starts = np.array([[1.6, -0.4, 1.5], [1.0, -1.0, 2.0], [3.0, 2.0, 0.5]])  # one at the solution
+    res = adjust(Circle(np.broadcast_to(pts, (3, 20, 2))), starts, Options(max_iterations=2))
+    kinds = res.termination_type
+    assert kinds.shape == (3,) and kinds.dtype == object
+    for kind, converged, text in zip(kinds, res.converged, res.termination):
+        assert kind.converged == bool(converged)
+        assert text.startswith({Termination.CONVERGED: "converged:",
+                                Termination.MAX_ITERATIONS: "not converged after 2 iterations"}[kind])
+    assert kinds[1] is Termination.CONVERGED and kinds[0] is Termination.MAX_ITERATIONS
+    from closerange.lsq import Estimate
+    assert Estimate(1.0, None, None, None, 0, True, "linear", None).termination_type is Termination.LINEAR

@@ -22,7 +22,8 @@ The unknowns are equilibrated (``D = diag(N)^-1/2``, diagonals floored at
 1e-12 of the largest; condition rows to unit norm) before solving. A singular bordered system raises
 :class:`~closerange.exceptions.DatumDefectError` naming the unknowns in its
 null space. Non-convergence is not an error: ``converged`` is False,
-``termination`` says why, ``last_correction`` gives the last ``|dx|``.
+``termination_type`` (:class:`Termination`) says why and ``termination`` in words, with the measured value
+against its threshold; ``last_correction`` gives the last ``|dx|``.
 
 Batches: every array may carry leading batch dimensions ``(...)``; all
 problems of a batch iterate together and each stops on its own test (a
@@ -32,6 +33,7 @@ so problems of unequal size can be padded.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import Enum
 from typing import Protocol
 
 import numpy as np
@@ -39,8 +41,31 @@ import numpy as np
 from ._util.checks import in_problem
 from .exceptions import DatumDefectError, InputError
 
-__all__ = ["Options", "Model", "Adjustment", "Estimate", "adjust", "redundancy_sigma0", "checked_options", "in_problem",
-           "deferred"]
+__all__ = ["Options", "Model", "Adjustment", "Estimate", "Termination", "adjust", "redundancy_sigma0", "checked_options",
+           "in_problem", "deferred"]
+
+
+class Termination(Enum):
+    """Why an iteration stopped, neutral (as Ceres' ``termination_type`` beside its message): every result
+    that iterates carries it as ``termination_type`` (one member, or an object array of them for a batch)
+    beside ``termination``, the same in words with the measured value against its threshold."""
+
+    #: a convergence test was met (which one, and by how much: ``termination``)
+    CONVERGED = "converged"
+    #: ``Options.max_iterations`` steps without convergence
+    MAX_ITERATIONS = "max_iterations"
+    #: stopped on singular normal equations (:func:`adjust` with ``raise_singular=False``)
+    SINGULAR = "singular"
+    #: stopped on a step that is not finite (the bundle)
+    NOT_FINITE = "not_finite"
+    #: no iteration: a closed-form (linear) solution, not refined
+    LINEAR = "linear"
+
+    @property
+    def converged(self):
+        """Whether the result is a solution (converged, or linear by construction)."""
+        return self in (Termination.CONVERGED, Termination.LINEAR)
+
 
 
 @dataclass(frozen=True)
@@ -116,7 +141,7 @@ class Adjustment:
     of ``sqrt(p) v``); ``cofactor`` Q; ``iterations``; ``converged``;
     ``last_correction`` (|dx| of the last step); ``singular`` (problems
     stopped on singular normal equations, with ``raise_singular=False``);
-    ``termination`` (text, made on request).
+    ``termination_type`` (:class:`Termination`) and ``termination`` (text), made on request.
     """
 
     title: str
@@ -138,22 +163,28 @@ class Adjustment:
     options: Options = field(default_factory=Options)
 
     @property
+    def termination_type(self):
+        """Why the iteration stopped: :class:`Termination` (an object array of them for a batch)."""
+        return np.where(self.singular, Termination.SINGULAR,
+                        np.where(self.converged, Termination.CONVERGED, Termination.MAX_ITERATIONS))[()]
+
+    @property
     def termination(self):
         """Why the iteration stopped, as the measured value against its threshold."""
         tol, limit = self.options.step_tolerance, self.options.max_iterations
 
-        def text(converged, last, singular, size):
-            if singular:
+        def text(kind, last, size):
+            if kind is Termination.SINGULAR:
                 return "stopped: singular normal equations (a datum defect or a diverged start)"
-            if converged:
+            if kind is Termination.CONVERGED:
                 return f"converged: |dx| = {last:.2g} <= {tol * (size + tol):.2g} = {tol:g} (|x| + {tol:g})"
             return f"not converged after {limit} iterations: last |dx| = {last:.2g}"
 
         if np.ndim(self.converged) == 0:
             size = float(np.sqrt(self.x @ self.x))
-            return text(bool(self.converged), float(self.last_correction), bool(self.singular), size)
+            return text(self.termination_type, float(self.last_correction), size)
         size = np.linalg.norm(self.x, axis=-1)
-        return np.vectorize(text, otypes=[object])(self.converged, self.last_correction, self.singular, size)
+        return np.vectorize(text, otypes=[object])(self.termination_type, self.last_correction, size)
 
     @property
     def cov(self):
@@ -249,8 +280,8 @@ class Estimate:
 
     ``sigma0``; ``cov`` (a posteriori) and ``cofactor`` of the unknowns;
     ``residuals`` (computed - observed, shaped by the step); ``iterations``,
-    ``converged``, ``termination`` (text, made on first access); ``adjustment``,
-    the engine's result.
+    ``converged``, ``termination`` (text, made on first access), ``termination_type``
+    (:class:`Termination`; ``LINEAR`` where no adjustment ran); ``adjustment``, the engine's result.
     """
 
     sigma0: np.ndarray
@@ -265,6 +296,14 @@ class Estimate:
     def __getstate__(self):  # pickle (dask) and copy: the deferred fields made first
         self.termination
         return self.__dict__
+
+    @property
+    def termination_type(self):
+        """Why the iteration stopped (:class:`Termination`): the engine's, ``LINEAR`` for a closed-form solution
+        that was not refined (no ``adjustment``)."""
+        if self.adjustment is None:
+            return np.full(np.shape(self.converged), Termination.LINEAR, dtype=object)[()]
+        return self.adjustment.termination_type
 
 
 def redundancy_sigma0(vtpv, n_observations, n_unknowns, n_conditions):

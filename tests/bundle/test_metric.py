@@ -8,6 +8,7 @@ from closerange.bundle import (Control, DatumType, MetricNetwork, Observations, 
                                metric_bundle)
 from closerange.bundle.metric import MetricModel, brown_correction, camera_from_vector, camera_vector
 from closerange.exceptions import DatumDefectError, DegenerateGeometryError, InputError
+from closerange.lsq import Termination
 from closerange.pipeline import ImagePoints, analytical_chain
 from closerange.simulate.house import house
 from tests.bundle import look_at, metric_network, perturbed_start
@@ -101,6 +102,11 @@ def test_full_house_bundle_from_the_chain_converges_and_checks_the_check_points(
                                 check=(check, h.points[check]))
         result = metric_bundle(network, chain.R, chain.centers, chain.xyz)
         assert result.converged, result.adjustment.termination
+        assert result.termination_type is Termination.CONVERGED and result.termination.startswith("converged: ")
+        if mode == "fixed":  # one step from the chain's start: not converged, and said so both ways
+            short = metric_bundle(network, chain.R, chain.centers, chain.xyz, {"max_iterations": 1})
+            assert short.termination_type is Termination.MAX_ITERATIONS and not short.converged
+            assert short.termination.startswith("not converged after 1 iterations")
         assert len(result.observation_index) == 4 * 19  # the check points' observations are held out
         assert int(result.redundancy) == 4 * 19 * 2 + (9 if mode == "weighted" else 0) - (
             24 + 3 * 16 + (9 if mode == "weighted" else 0))

@@ -7,6 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from closerange import Brown, Camera
 from closerange.exceptions import DegenerateGeometryError, InputError
+from closerange.lsq import Termination
 from closerange.orient.dlt import DLTModel, decompose, dlt, dlt_projection, linear_dlt
 
 RNG = np.random.default_rng(2024)
@@ -82,6 +83,7 @@ def test_refinement_equals_scipy_least_squares_and_lowers_the_cost():
     assert refined.adjustment.vtpv < np.sum((linear.residuals / sigma[:, None]) ** 2)
     assert linear.adjustment is None and int(linear.iterations) == 0
     assert str(linear.termination) == "linear solution (not refined)"
+    assert linear.termination_type is Termination.LINEAR and refined.termination_type is Termination.CONVERGED
     assert int(refined.adjustment.redundancy) == 30 - 11
 
 

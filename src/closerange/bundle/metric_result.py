@@ -95,6 +95,11 @@ class MetricResult:
     priors: ExteriorPriors | None = None
     distances: Distances | None = None
 
+    @property
+    def termination_type(self):
+        """Why the solver stopped (:class:`closerange.lsq.Termination`; ``termination`` says it in words)."""
+        return self.adjustment.termination_type
+
     def camera(self, j=0):
         """Camera ``j`` as a :class:`closerange.Camera` (a single problem)."""
         if np.ndim(self.sigma0):

@@ -59,6 +59,8 @@ class BundleResult:
     redundancy_with_fictitious, sigma0_with_fictitious : (...)
         Counting the fictitious observations as observations.
     iterations, converged, termination, last_correction : (...)
+    termination_type : closerange.lsq.Termination, or an object array (...) of them
+        Why the iteration stopped (``termination`` says it in words).
     history : dict
         ``"cost"`` (iterations + 1, ...) v^T P v before each step and at the
         end, ``"step"`` (iterations, ...) the scaled step, ``"accepted"``,
@@ -103,6 +105,7 @@ class BundleResult:
     iterations: np.ndarray
     converged: np.ndarray
     termination: np.ndarray
+    termination_type: object
     last_correction: np.ndarray
     history: dict
     datum: str

@@ -544,6 +544,8 @@ class _Network(_Problem):
             np.where(stopped, "stopped: the step is not finite",
                      np.char.add(f"not converged after {options.max_iterations} iterations: last max |dx_i| "
                                  "sqrt(N_ii) = ", last_text)))
+        T = lsq.Termination
+        termination_type = np.where(converged, T.CONVERGED, np.where(stopped, T.NOT_FINITE, T.MAX_ITERATIONS))
         batch = self.batch
 
         def shape(a, tail=()):
@@ -577,6 +579,7 @@ class _Network(_Problem):
             n_unknowns=u, n_conditions=c, redundancy=shape(r), sigma0=shape(sigma0),
             redundancy_with_fictitious=shape(r_f), sigma0_with_fictitious=shape(sigma0_f),
             iterations=shape(iterations), converged=shape(converged), termination=shape(termination),
+            termination_type=shape(termination_type),
             last_correction=shape(last), history=history, datum=datum, control=control,
             covariance_with_fictitious=with_fictitious, linear_solver=_solver_name(self), time_s=elapsed,
             options=options,
