@@ -354,13 +354,17 @@ def umeyama(source, target, weights=None, scale=True, reflection=False):
 
     Examples
     --------
+    An outlier of weight 0 does not count; a mirror image is fitted by a reflection:
+
     >>> from closerange.rotation import from_angles
-    >>> source = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
-    >>> R = from_angles(150, -60, 170, degrees=True)
-    >>> s, R_fit, t = umeyama(source, [1.0, 2, 3] + 4 * source @ R.T)
-    >>> round(float(s), 9), t.round(9).tolist(), bool(np.allclose(R_fit, R))
-    (4.0, [1.0, 2.0, 3.0], True)
-    >>> s, M, t = umeyama(source, source @ np.diag([1.0, 1, -1]), reflection=True)  # a mirror image
+    >>> R = from_angles(30, 20, -80, degrees=True)
+    >>> source = np.random.default_rng(0).normal(size=(6, 3))
+    >>> target = 0.5 * source @ R.T + [10.0, 5.0, -2.0]
+    >>> target[0] += 100.0
+    >>> s, R_fit, t = umeyama(source, target, weights=[0, 1, 1, 1, 1, 1])
+    >>> round(float(s), 12), bool(np.allclose(R_fit, R)), bool(np.allclose(t, [10.0, 5.0, -2.0]))
+    (0.5, True, True)
+    >>> s, M, t = umeyama(source, source @ np.diag([1.0, 1, -1]), reflection=True)
     >>> round(float(s), 9), np.diagonal(M).round(9).tolist(), bool(np.allclose(M, np.diag([1.0, 1, -1])))
     (1.0, [1.0, 1.0, -1.0], True)
     """
