@@ -1,4 +1,8 @@
-"""Minimal closed forms shared by :mod:`.relative` and :mod:`.resection`, batched.
+"""Minimal and closed-form solvers, batched: every solution of a problem, no approximate values.
+
+Public, as PoseLib's minimal solvers are: the starts of :mod:`.relative`, :mod:`.resection` and
+:mod:`.absolute` (and of :func:`closerange.pipeline.orient_network`'s checks) are built from them, and a
+user with an estimator of their own (RANSAC, say) may call them directly.
 
 * :func:`five_point_essential`: the essential matrices of five (or more)
   correspondences (Nister 2004; the Groebner-basis / action-matrix solution of
@@ -6,13 +10,13 @@
 * :func:`p3p`: the perspective-three-point problem by Grunert's quartic
   (Haralick et al. 1994), up to four poses, each polished on the three laws
   of cosines (as Lambda Twist does, Persson and Nordberg 2018);
-* :func:`kabsch`: the rotation and translation between two point sets;
+* :func:`umeyama`: the similarity (or rotation and translation, Kabsch) that
+  carries one point set onto another, weighted; also the best reflection;
 * :func:`ranked_distinct`, :func:`per_problem`: the bookkeeping of several
   solutions per problem, shared by the steps that return ``.alternatives``.
 
-No approximate values; every problem of a batch is solved by array
-operations (one batched eigen-decomposition each), without Python loops over
-problems or points.
+Every problem of a batch is solved by array operations (one batched
+eigen-decomposition or SVD each), without Python loops over problems or points.
 """
 from __future__ import annotations
 
@@ -20,9 +24,8 @@ import itertools
 
 import numpy as np
 
-from ..rotation import orthonormalize
 
-__all__ = ["five_point_essential", "p3p", "kabsch", "ranked_distinct", "per_problem"]
+__all__ = ["five_point_essential", "p3p", "umeyama", "ranked_distinct", "per_problem"]
 
 #: a root (eigenvalue) whose imaginary part exceeds this fraction of its modulus (plus 1) is complex
 COMPLEX_TOLERANCE = 1e-6
@@ -213,7 +216,7 @@ def p3p(rays, object_points):
     they reduce to a quartic in ``v`` (Haralick et al. 1994, Grunert's
     solution), solved by a batched companion-matrix eigen-decomposition in
     ``v`` or ``1 / v``. ``s2`` follows from the triangle (1, 2); the points
-    in the image frame and the object points give the pose (:func:`kabsch`).
+    in the image frame and the object points give the pose (:func:`umeyama`).
 
     References
     ----------
@@ -267,7 +270,8 @@ def p3p(rays, object_points):
         misfit = np.abs(_cosine_laws(depths, sides, cosines)[0] / sides).max(axis=-1)
         ok = (depths > 0).all(axis=-1) & np.isfinite(depths).all(axis=-1)
     Q = np.where(ok[..., None, None], depths[..., None] * j[..., None, :, :], np.nan)  # points in the image frame
-    return kabsch(Q, P[..., None, :, :]) + (real & ok & (misfit <= P3P_CONSISTENT),)
+    _, R, center = umeyama(Q, P[..., None, :, :], scale=False)
+    return R, center, real & ok & (misfit <= P3P_CONSISTENT)
 
 
 def _cosine_laws(depths, sides, cosines):
@@ -314,17 +318,73 @@ def _quartic_roots(coefficients):
         return np.where(reverse[..., None], 1.0 / roots.real, roots.real), real
 
 
-def kabsch(Q, P):
-    """Rotation and translation with ``P_i = t + R Q_i`` (least squares, Kabsch): ``Q``, ``P`` (..., n, 3).
+def umeyama(source, target, weights=None, scale=True, reflection=False):
+    """The similarity ``target_i = t + s R source_i`` that fits best in least squares, in closed form.
 
-    Returns ``R`` (..., 3, 3) and ``t`` (..., 3); NaN where ``Q`` or ``P`` is not finite.
+    The weighted centroids are removed and the SVD ``U D V^T`` of the weighted
+    cross-covariance of the centred points gives ``R = U S V^T``, with ``S =
+    diag(1, 1, +-1)`` chosen so that ``det R = +1`` (or ``-1`` with
+    ``reflection``), ``s = trace(D S) / var(source)`` and ``t`` from the centroids.
+
+    Parameters
+    ----------
+    source, target : array_like, shape (..., n, 3)
+        The same points in the two frames (batch dimensions broadcast).
+    weights : None or array_like, shape (..., n)
+        Non-negative weight of each point; 0 leaves it out; None: all 1.
+    scale : bool
+        Estimate ``s``; False holds ``s = 1`` (Kabsch: rotation and translation).
+    reflection : bool
+        The best orthogonal matrix with ``det = -1`` instead of a rotation: how
+        well a mirror image of ``source`` fits (a frame of the other handedness).
+
+    Returns
+    -------
+    scale : ndarray (...,)
+    R : ndarray (..., 3, 3)
+    translation : ndarray (..., 3)
+        NaN where the points of a problem are not finite; no other check (the
+        callers validate).
+
+    References
+    ----------
+    S. Umeyama (1991), Least-squares estimation of transformation parameters
+    between two point patterns, IEEE PAMI 13(4), eqs. 38-42 (here weighted);
+    W. Kabsch (1976), Acta Cryst. A32.
+
+    Examples
+    --------
+    An outlier of weight 0 does not count; a mirror image is fitted by a reflection:
+
+    >>> from closerange.rotation import from_angles
+    >>> R = from_angles(30, 20, -80, degrees=True)
+    >>> source = np.random.default_rng(0).normal(size=(6, 3))
+    >>> target = 0.5 * source @ R.T + [10.0, 5.0, -2.0]
+    >>> target[0] += 100.0
+    >>> s, R_fit, t = umeyama(source, target, weights=[0, 1, 1, 1, 1, 1])
+    >>> round(float(s), 12), bool(np.allclose(R_fit, R)), bool(np.allclose(t, [10.0, 5.0, -2.0]))
+    (0.5, True, True)
+    >>> s, M, t = umeyama(source, source @ np.diag([1.0, 1, -1]), reflection=True)
+    >>> round(float(s), 9), np.diagonal(M).round(9).tolist(), bool(np.allclose(M, np.diag([1.0, 1, -1])))
+    (1.0, [1.0, 1.0, -1.0], True)
     """
-    Qm, Pm = Q.mean(axis=-2), P.mean(axis=-2)
-    M = np.einsum("...ni,...nj->...ij", P - Pm[..., None, :], Q - Qm[..., None, :])
-    bad = ~np.isfinite(M).all(axis=(-2, -1))
-    R = orthonormalize(np.where(bad[..., None, None], np.eye(3), M), strict=False)
-    R = np.where(bad[..., None, None], np.nan, R)
-    return R, Pm - np.einsum("...ij,...j->...i", R, Qm)
+    Q, P = np.asarray(source, dtype=float), np.asarray(target, dtype=float)
+    w = np.ones(np.broadcast_shapes(Q.shape, P.shape)[:-1]) if weights is None else np.asarray(weights, dtype=float)
+    total = w.sum(axis=-1)
+    Qm = np.einsum("...n,...ni->...i", w, Q) / total[..., None]
+    Pm = np.einsum("...n,...ni->...i", w, P) / total[..., None]
+    dQ, dP = Q - Qm[..., None, :], P - Pm[..., None, :]
+    cross = np.einsum("...n,...ni,...nj->...ij", w, dP, dQ) / total[..., None, None]
+    bad = ~np.isfinite(cross).all(axis=(-2, -1))
+    U, D, Vt = np.linalg.svd(np.where(bad[..., None, None], np.eye(3), cross))
+    sign = np.where((np.linalg.det(U) * np.linalg.det(Vt) < 0) != reflection, -1.0, 1.0)
+    S = np.stack([np.ones_like(sign), np.ones_like(sign), sign], axis=-1)
+    R = np.where(bad[..., None, None], np.nan, (U * S[..., None, :]) @ Vt)
+    if scale:
+        s = (D * S).sum(axis=-1) * total / np.einsum("...n,...ni,...ni->...", w, dQ, dQ)
+    else:
+        s = np.ones(R.shape[:-2])
+    return s, R, Pm - s[..., None] * np.einsum("...ij,...j->...i", R, Qm)
 
 
 # ---------------------------------------------------------------- several solutions per problem
