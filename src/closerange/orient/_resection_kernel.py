@@ -16,19 +16,29 @@ twin, as the bundle's :mod:`closerange.bundle._kernels` is (the tests check
 that both give the same numbers); a problem it does not finish (fewer than
 six points, no start in front, singular equations, a point behind the
 camera in the result) is marked and left to the array path, which decides
-and explains. Cached on disk (``cache=True``): a new process loads it
-(about half a second with numba's import) instead of compiling it (about 40
-s on this project's 2-core machine; the helpers called from one place are
-inlined, as numba optimises every compiled function again with all it calls).
+and explains.
+
+Cached on disk (``cache=True``): a new process loads it (about half a second
+with numba's import). Written for a short first compilation (some 5 s
+instead of 40-90 s): scalar loops over preallocated arrays, ``math`` for
+scalars, every helper compiled once for one signature (C-contiguous float64
+arrays only) and none inlined. Numba's time goes into typing and lowering
+its implementations of numpy functions (each array expression, ``np.full``,
+``np.sum``, ``@``, slice assignment is a function of its own) and into copying
+the intermediate representation of inlined helpers, not into LLVM's
+optimisation of the loops.
 """
 from __future__ import annotations
+
+import math
 
 import numba
 import numpy as np
 
 __all__ = ["resection"]
 
-_EPS = np.finfo(float).eps
+_EPS = float(np.finfo(float).eps)
+_NAN = math.nan
 
 
 def _jit(function):
@@ -36,45 +46,41 @@ def _jit(function):
     return numba.njit(cache=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)(function)
 
 
-def _once(function):
-    """A helper called from one place: inlined there (numba optimises each compiled function again with all it
-    calls, so a shallower call tree compiles faster)."""
-    return numba.njit(inline="always", error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)(function)
-
-
-
 @_jit
-def _lu_solve(M, B):
-    """Solve M X = B (in place on copies) by Gaussian elimination with partial pivoting; (X, ok)."""
-    n = M.shape[0]
-    A = M.copy()
-    X = B.copy()
+def _lu_solve(A, X):
+    """Solve A Y = X in place (A becomes its LU factors, X becomes Y) by Gaussian elimination with partial
+    pivoting; False at a zero or NaN pivot."""
+    n, r = A.shape[0], X.shape[1]
     for k in range(n):
         p = k
         for i in range(k + 1, n):
             if abs(A[i, k]) > abs(A[p, k]):
                 p = i
         if not A[p, k] != 0.0:  # zero or NaN pivot
-            return X, False
+            return False
         if p != k:
             for j in range(n):
-                A[k, j], A[p, j] = A[p, j], A[k, j]
-            for j in range(X.shape[1]):
-                X[k, j], X[p, j] = X[p, j], X[k, j]
+                t = A[k, j]
+                A[k, j] = A[p, j]
+                A[p, j] = t
+            for j in range(r):
+                t = X[k, j]
+                X[k, j] = X[p, j]
+                X[p, j] = t
         for i in range(k + 1, n):
             m = A[i, k] / A[k, k]
             if m != 0.0:
                 for j in range(k + 1, n):
                     A[i, j] -= m * A[k, j]
-                for j in range(X.shape[1]):
+                for j in range(r):
                     X[i, j] -= m * X[k, j]
     for k in range(n - 1, -1, -1):
-        for j in range(X.shape[1]):
+        for j in range(r):
             s = X[k, j]
             for i in range(k + 1, n):
                 s -= A[k, i] * X[i, j]
             X[k, j] = s / A[k, k]
-    return X, True
+    return True
 
 
 @_jit
@@ -84,15 +90,20 @@ def _det3(M):
 
 
 @_jit
-def _orthonormalize(M):
-    """Nearest rotation to M with det M > 0: its orthogonal polar factor, by Newton's iteration with
-    determinant scaling (Higham 1986); NaN where det M <= 0 (the numpy path decides there)."""
-    X = M.copy()
+def _orthonormalize(M, X):
+    """X = the nearest rotation to M (3, 3) with det M > 0: its orthogonal polar factor, by Newton's iteration
+    with determinant scaling (Higham 1986); NaN where det M <= 0 (the numpy path decides there)."""
     Y = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            X[i, j] = M[i, j]
     for _ in range(30):
         det = _det3(X)
         if not det > 0:
-            return np.full((3, 3), np.nan)
+            for i in range(3):
+                for j in range(3):
+                    X[i, j] = _NAN
+            return
         gamma = det ** (-1.0 / 3.0)
         for i in range(3):  # Y = X^-T = cofactors / det
             for j in range(3):
@@ -105,15 +116,29 @@ def _orthonormalize(M):
                 change += (new - X[i, j]) ** 2
                 X[i, j] = new
         if change <= 1e-30:
-            break
-    return X
+            return
+
+
+@_jit
+def _unit(v, sign):
+    """v divided in place by its norm, taken negative unless ``sign`` >= 0."""
+    norm = 0.0
+    for i in range(v.shape[0]):
+        norm += v[i] * v[i]
+    norm = math.sqrt(norm)
+    if not sign >= 0:
+        norm = -norm
+    for i in range(v.shape[0]):
+        v[i] /= norm
+    return norm
 
 
 @_jit
 def _inverse_iteration(G, shift, v, tolerance, steps):
     """The eigenvector of the symmetric positive semi-definite G nearest to 0 by inverse iteration on
-    G + shift I (Cholesky) from v, until the unit vector moves by at most ``tolerance`` (``steps`` at most);
-    (Rayleigh quotient, vector)."""
+    G + shift I (Cholesky) from the unit vector v (in place), until it moves by at most ``tolerance``
+    (``steps`` at most, a float: an integer constant would compile a specialisation of its own); its Rayleigh
+    quotient (NaN if the Cholesky factorisation fails)."""
     n = G.shape[0]
     L = np.zeros((n, n))
     for j in range(n):
@@ -121,8 +146,8 @@ def _inverse_iteration(G, shift, v, tolerance, steps):
         for k in range(j):
             s -= L[j, k] ** 2
         if not s > 0:
-            return np.nan, v
-        L[j, j] = np.sqrt(s)
+            return _NAN
+        L[j, j] = math.sqrt(s)
         for i in range(j + 1, n):
             t = G[i, j]
             for k in range(j):
@@ -130,7 +155,7 @@ def _inverse_iteration(G, shift, v, tolerance, steps):
             L[i, j] = t / L[j, j]
     y = np.empty(n)
     w = np.empty(n)
-    for _ in range(steps):
+    for _ in range(int(steps)):
         for i in range(n):  # w = (L L^T)^-1 v, normalised, with the sign of v
             s = v[i]
             for k in range(i):
@@ -141,14 +166,12 @@ def _inverse_iteration(G, shift, v, tolerance, steps):
             for k in range(i + 1, n):
                 s -= L[k, i] * w[k]
             w[i] = s / L[i, i]
-        norm, dot = 0.0, 0.0
+        dot = 0.0
         for i in range(n):
-            norm += w[i] * w[i]
             dot += w[i] * v[i]
-        norm = np.sqrt(norm) if dot >= 0 else -np.sqrt(norm)
+        _unit(w, dot)
         change = 0.0
         for i in range(n):
-            w[i] /= norm
             change += (w[i] - v[i]) ** 2
             v[i] = w[i]
         if change <= tolerance * tolerance:
@@ -157,36 +180,42 @@ def _inverse_iteration(G, shift, v, tolerance, steps):
     for i in range(n):
         for k in range(n):
             quotient += v[i] * G[i, k] * v[k]
-    return quotient, v
+    return quotient
 
 
-@_once
-def _smallest(G):
-    """The two smallest eigenvalues of the Gram matrix G, the eigenvector of the smallest and the largest
-    eigenvalue: what :func:`closerange.orient.dlt.homogeneous_dlt` takes from ``eigh``. The smallest pair to
-    convergence; the other two, which only enter the tests of a determined DLT (factors 10 and 1e-8 in the
-    singular values), to about 1 % (at most ten steps of inverse and of power iteration; an estimate from
-    above)."""
+@_jit
+def _smallest(G, v, sv):
+    """Of the Gram matrix G: the eigenvector of the smallest eigenvalue into v, and into sv the square roots of
+    the largest, the second smallest and the smallest eigenvalue (the singular values that
+    :func:`closerange.orient.dlt.homogeneous_dlt` takes from ``eigh``). The smallest pair to convergence; the
+    other two, which only enter the tests of a determined DLT (factors 10 and 1e-8 in the singular values), to
+    about 1 % (at most ten steps of inverse and of power iteration; an estimate from above)."""
     n = G.shape[0]
     trace = 0.0
     for i in range(n):
         trace += G[i, i]
-    v = np.empty(n)
     for i in range(n):
         v[i] = 1.0 + 0.1 * i
-    v /= np.sqrt(np.sum(v * v))
+    _unit(v, 1.0)
     shift = 1e-14 * trace
-    first, v = _inverse_iteration(G, shift, v, 1e-15, 60)
-    deflated = G.copy()  # v moves to the top of the spectrum
+    first = _inverse_iteration(G, shift, v, 1e-15, 60.0)
+    deflated = np.empty((n, n))  # v moves to the top of the spectrum
     other = np.empty(n)
     for i in range(n):
         other[i] = 1.0 - 0.1 * i
         for k in range(n):
-            deflated[i, k] += trace * v[i] * v[k]
-    other -= np.sum(other * v) * v
-    second, _ = _inverse_iteration(deflated, shift, other / np.sqrt(np.sum(other * other)), 1e-2, 10)
-    u = np.ones(n) / np.sqrt(n)
+            deflated[i, k] = G[i, k] + trace * v[i] * v[k]
+    dot = 0.0
+    for i in range(n):
+        dot += other[i] * v[i]
+    for i in range(n):
+        other[i] -= dot * v[i]
+    _unit(other, 1.0)
+    second = _inverse_iteration(deflated, shift, other, 1e-2, 10.0)
+    u = np.empty(n)
     w = np.empty(n)
+    for i in range(n):
+        u[i] = 1.0 / math.sqrt(n)
     largest = 0.0
     for _ in range(10):
         previous, largest = largest, 0.0
@@ -195,21 +224,30 @@ def _smallest(G):
             for k in range(n):
                 w[i] += G[i, k] * u[k]
             largest += u[i] * w[i]
-        norm = np.sqrt(np.sum(w * w))
+        norm = 0.0
+        for i in range(n):
+            norm += w[i] * w[i]
+        norm = math.sqrt(norm)
         for i in range(n):
             u[i] = w[i] / norm
         if abs(largest - previous) <= 1e-2 * largest:
             break
-    return first, second, largest, v
+    sv[0], sv[1], sv[2] = _root(largest), _root(second), _root(first)
 
 
 @_jit
-def _null_vector(source, target):
+def _root(value):
+    """sqrt(max(value, 0)), NaN for NaN."""
+    return math.sqrt(value) if value > 0 else (value if value != value else 0.0)
+
+
+@_jit
+def _null_vector(source, target, P, sv):
     """Hartley-conditioned linear DLT (target, 1) ~ P (source, 1) from the Gram matrix of the design matrix:
-    P (3, d + 1) with the conditioning undone, and the largest and two smallest singular values."""
+    P (3, d + 1) with the conditioning undone, and sv (3,) the largest and the two smallest singular values."""
     n, d = source.shape
     k = d + 1
-    ms, mt = np.zeros(d), np.zeros(2)
+    ms, mt = np.zeros(3), np.zeros(2)
     for i in range(n):
         for j in range(d):
             ms[j] += source[i, j] / n
@@ -222,16 +260,17 @@ def _null_vector(source, target):
             a += (source[i, j] - ms[j]) ** 2
         for j in range(2):
             b += (target[i, j] - mt[j]) ** 2
-        ss += np.sqrt(a)
-        st += np.sqrt(b)
-    ss = np.sqrt(d) / (ss / n)
-    st = np.sqrt(2.0) / (st / n)
+        ss += math.sqrt(a)
+        st += math.sqrt(b)
+    ss = math.sqrt(d) / (ss / n)
+    st = math.sqrt(2.0) / (st / n)
     G = np.zeros((3 * k, 3 * k))
     row = np.zeros(3 * k)
     for i in range(n):
         for a in range(2):
             t = (target[i, a] - mt[a]) * st
-            row[:] = 0.0
+            for p in range(3 * k):
+                row[p] = 0.0
             for j in range(k):
                 h = (source[i, j] - ms[j]) * ss if j < d else 1.0
                 row[a * k + j] = h
@@ -243,9 +282,8 @@ def _null_vector(source, target):
     for p in range(3 * k):
         for q in range(p):
             G[p, q] = G[q, p]
-    first, second, largest, null = _smallest(G)
-    sv = np.sqrt(np.maximum(np.array([largest, second, first]), 0.0))  # the largest, the two smallest
-    P = np.empty((3, k))
+    null = np.empty(3 * k)
+    _smallest(G, null, sv)
     for j in range(k):  # undo the target's conditioning, then times Ts = [[ss I, -ss ms], [0, 1]]
         for a in range(2):
             P[a, j] = null[a * k + j] / st + mt[a] * null[2 * k + j]
@@ -256,86 +294,108 @@ def _null_vector(source, target):
             shift += P[a, j] * ms[j]
             P[a, j] *= ss
         P[a, d] -= ss * shift
-    return P, sv
 
 
-@_once
-def _start_dlt(rays, X, determined_ratio, resolved):
-    P, sv = _null_vector(X, rays)
-    P[2] *= -1.0
-    if _det3(P[:, :3]) < 0:
-        P *= -1.0
-    R = _orthonormalize(P[:, :3]).T
+@_jit
+def _dlt_pose(P, sv, determined_ratio, resolved, x):
+    """The pose of the DLT P (3, 4) on the rays (x, y, -1) into x (centre, R row-major); whether the DLT is
+    determined by its singular values sv (the largest, the two smallest)."""
+    M = np.empty((3, 3))
+    for j in range(3):
+        for i in range(3):
+            M[i, j] = P[i, j] if i < 2 else -P[i, j]
+    sign = -1.0 if _det3(M) < 0 else 1.0
+    for i in range(3):
+        for j in range(4):
+            P[i, j] *= -sign if i == 2 else sign
+            if j < 3:
+                M[i, j] = P[i, j]
+    T = np.empty((3, 3))
+    _orthonormalize(M, T)
     null = np.empty(4)
-    minor = np.empty((3, 3))
-    for j in range(4):
+    for j in range(4):  # the centre: the null vector of P from its cofactors
         for c in range(3):
-            minor[:, c] = P[:, c + (c >= j)]
-        null[j] = (-1.0 if j % 2 else 1.0) * _det3(minor)
-    center = null[:3] / null[3]
-    ok = sv[-2] > determined_ratio * sv[-1] and sv[-2] > resolved * sv[0]
-    return R, center, ok
+            for i in range(3):
+                M[i, c] = P[i, c + (c >= j)]
+        null[j] = (-1.0 if j % 2 else 1.0) * _det3(M)
+    for i in range(3):
+        x[i] = null[i] / null[3]
+        for j in range(3):
+            x[3 + 3 * i + j] = T[j, i]  # R = T^T
+    return sv[1] > determined_ratio * sv[2] and sv[1] > resolved * sv[0]
 
 
-@_once
-def _start_homography(rays, X, Vt):
+@_jit
+def _plane(X, shape, E, mean, plane):
+    """The best fitting plane of the object points: its axes E (3, 3) as columns (the right singular vectors in
+    ``shape`` and their cross product), the centroid, and the points' coordinates (n, 2) in it."""
     n = X.shape[0]
-    mean = np.zeros(3)
+    for j in range(3):
+        mean[j] = 0.0
+        E[j, 0], E[j, 1] = shape[3 + j], shape[6 + j]
     for i in range(n):
         for j in range(3):
             mean[j] += X[i, j] / n
-    E = np.empty((3, 3))
-    E[:, 0], E[:, 1], E[:, 2] = Vt[0], Vt[1], _cross(Vt[0], Vt[1])
-    plane = np.zeros((n, 2))
+    E[0, 2] = E[1, 0] * E[2, 1] - E[2, 0] * E[1, 1]
+    E[1, 2] = E[2, 0] * E[0, 1] - E[0, 0] * E[2, 1]
+    E[2, 2] = E[0, 0] * E[1, 1] - E[1, 0] * E[0, 1]
     for i in range(n):
-        for a in range(2):
+        for c in range(2):
+            plane[i, c] = 0.0
             for j in range(3):
-                plane[i, a] += (X[i, j] - mean[j]) * E[j, a]
-    H, _ = _null_vector(plane, rays)
-    H[2] *= -1.0
+                plane[i, c] += (X[i, j] - mean[j]) * E[j, c]
+
+
+@_jit
+def _homography_pose(H, rays, plane, E, mean, x):
+    """The pose of the plane-induced homography H (3, 3), (u, v, 1) -> the rays (x, y, 1), into x."""
+    n = rays.shape[0]
     total = 0.0
     for i in range(n):
-        for a in range(3):
-            r = rays[i, a] if a < 2 else -1.0
-            total += r * (H[a, 0] * plane[i, 0] + H[a, 1] * plane[i, 1] + H[a, 2])
-    if total < 0:
-        H *= -1.0
-    h1, h2, h3 = H[:, 0].copy(), H[:, 1].copy(), H[:, 2].copy()
-    s = 0.5 * (np.sqrt(np.sum(h1**2)) + np.sqrt(np.sum(h2**2)))
+        for c in range(3):
+            r = rays[i, c] if c < 2 else -1.0
+            total += r * ((-H[c, 0] if c == 2 else H[c, 0]) * plane[i, 0]
+                          + (-H[c, 1] if c == 2 else H[c, 1]) * plane[i, 1] + (-H[c, 2] if c == 2 else H[c, 2]))
+    sign = -1.0 if total < 0 else 1.0
+    for j in range(3):  # the third ray component is -1; positive depth factors
+        for i in range(3):
+            H[i, j] *= -sign if i == 2 else sign
+    norm1, norm2 = 0.0, 0.0
+    for i in range(3):
+        norm1 += H[i, 0] ** 2
+        norm2 += H[i, 1] ** 2
+    s = 0.5 * (math.sqrt(norm1) + math.sqrt(norm2))
     M = np.empty((3, 3))
-    M[:, 0], M[:, 1], M[:, 2] = h1 / s, h2 / s, _cross(h1, h2) / s**2
-    R = _mul3(E, _orthonormalize(M).T)
-    center = mean.copy()
     for i in range(3):
+        i1, i2 = (i + 1) % 3, (i + 2) % 3
+        M[i, 0], M[i, 1] = H[i, 0] / s, H[i, 1] / s
+        M[i, 2] = (H[i1, 0] * H[i2, 1] - H[i2, 0] * H[i1, 1]) / s**2
+    T = np.empty((3, 3))
+    _orthonormalize(M, T)
+    for i in range(3):  # R = E T^T, centre = mean - R h3 / s
         for j in range(3):
-            center[i] -= R[i, j] * h3[j] / s
-    return R, center
-
-
-@_jit
-def _cross(a, b):
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
-
-@_jit
-def _mul3(A, B):
-    C = np.zeros((3, 3))
-    for i in range(3):
-        for j in range(3):
+            r = 0.0
             for k in range(3):
-                C[i, j] += A[i, k] * B[k, j]
-    return C
+                r += E[i, k] * T[j, k]
+            x[3 + 3 * i + j] = r
+    for i in range(3):
+        c = mean[i]
+        for j in range(3):
+            c -= x[3 + 3 * i + j] * H[j, 2] / s
+        x[i] = c
 
 
-@_once
-def _linearize(x, observed, X, w, f, pp, N, g, l):
+@_jit
+def _linearize(x, observed, X, w, f, x0, y0, N, g, l):
     """The model's misclosures l (2n,), N = A^T P A and g = A^T P l (ResectionModel, eqs. 1, 5); the largest depth."""
-    N[:] = 0.0
-    g[:] = 0.0
+    for r in range(12):
+        g[r] = 0.0
+        for c in range(12):
+            N[r, c] = 0.0
     A = np.zeros(12)
     D = np.empty(3)
     u = np.empty(3)
-    deepest = -np.inf
+    deepest = -math.inf
     for i in range(X.shape[0]):
         for j in range(3):
             D[j] = X[i, j] - x[j]
@@ -351,7 +411,7 @@ def _linearize(x, observed, X, w, f, pp, N, g, l):
                 A[3 + 3 * j + a] = (D[j] / -zbar) * f
                 A[3 + 3 * j + 1 - a] = 0.0
                 A[3 + 3 * j + 2] = (D[j] / -zbar) * reduced
-            la = observed[i, a] - (reduced + pp[a])
+            la = observed[i, a] - (reduced + (x0 if a == 0 else y0))
             l[2 * i + a] = la
             p = w[i, a]
             for r in range(12):
@@ -377,22 +437,21 @@ def _norm1(M):
     return best
 
 
-_PAIR_J = np.array([0, 1, 2, 0, 0, 1])  # the orthogonality conditions col_j . col_k (rotation.orthogonality)
-_PAIR_K = np.array([0, 1, 2, 1, 2, 2])
-
-
 @_jit
-def _bordered(N, g, x, inverse):
-    """One equilibrated bordered solve with the six orthogonality conditions (lsq._solve): (dx, Q, bad)."""
-    C = np.zeros((6, 12))
-    W = np.empty(6)
-    for r in range(6):
-        j, k = _PAIR_J[r], _PAIR_K[r]
-        W[r] = -1.0 if j == k else 0.0
+def _bordered(N, g, x, inverse, dx, Q):
+    """One equilibrated bordered solve with the six orthogonality conditions (lsq._solve): dx (12,) and, with
+    ``inverse``, the cofactor matrix Q (12, 12) (NaN where singular); whether the system is singular."""
+    M = np.zeros((18, 18))
+    rhs = np.empty((18, 1))
+    for r in range(6):  # the conditions col_j . col_k of rotation.orthogonality: (0 0) (1 1) (2 2) (0 1) (0 2) (1 2)
+        j = r if r < 3 else (0 if r < 5 else 1)
+        k = r if r < 3 else (1 if r == 3 else 2)
+        W = -1.0 if j == k else 0.0
         for i in range(3):
-            W[r] += x[3 + 3 * i + j] * x[3 + 3 * i + k]
-            C[r, 3 + 3 * i + j] += x[3 + 3 * i + k]
-            C[r, 3 + 3 * i + k] += x[3 + 3 * i + j]
+            W += x[3 + 3 * i + j] * x[3 + 3 * i + k]
+            M[12 + r, 3 + 3 * i + j] += x[3 + 3 * i + k]
+            M[12 + r, 3 + 3 * i + k] += x[3 + 3 * i + j]
+        rhs[12 + r, 0] = -W
     floor = 0.0
     for i in range(12):
         floor = max(floor, abs(N[i, i]))
@@ -400,81 +459,94 @@ def _bordered(N, g, x, inverse):
     s = np.empty(18)
     for i in range(12):
         diag = abs(N[i, i])
-        s[i] = 1.0 / np.sqrt(diag if diag > floor else (floor if floor > 0 else 1.0))
+        s[i] = 1.0 / math.sqrt(diag if diag > floor else (floor if floor > 0 else 1.0))
+        rhs[i, 0] = g[i]
+        for j in range(12):
+            M[i, j] = N[i, j]
     for r in range(6):
         e = 0.0
         for i in range(12):
-            e += (C[r, i] * s[i]) ** 2
-        e = np.sqrt(e)
+            e += (M[12 + r, i] * s[i]) ** 2
+            M[i, 12 + r] = M[12 + r, i]
+        e = math.sqrt(e)
         s[12 + r] = 1.0 / (e if e > 0 else 1.0)
-    M = np.zeros((18, 18))
-    M[:12, :12] = N
-    M[12:, :12] = C
-    M[:12, 12:] = C.T
-    rhs = np.empty((18, 1))
-    rhs[:12, 0] = g
-    rhs[12:, 0] = -W
     for i in range(18):
         rhs[i, 0] *= s[i]
         for j in range(18):
             M[i, j] *= s[i] * s[j]
-    Q = np.full((12, 12), np.nan)
+    for i in range(12):
+        dx[i] = 0.0
+        for j in range(12):
+            Q[i, j] = _NAN
+    Minv = np.zeros((18, 18))
+    sol = np.zeros(18)
     if inverse:
-        Minv, ok = _lu_solve(M, np.eye(18))
-        sol = Minv @ rhs
+        norm = _norm1(M)
+        for i in range(18):
+            Minv[i, i] = 1.0
+        ok = _lu_solve(M, Minv)
         if ok:
-            ok = 1.0 / (_norm1(M) * _norm1(Minv)) >= 1e3 * _EPS
+            ok = 1.0 / (norm * _norm1(Minv)) >= 1e3 * _EPS
+        for i in range(18):
+            for j in range(18):
+                sol[i] += Minv[i, j] * rhs[j, 0]
     else:
-        sol, ok = _lu_solve(M, rhs)
+        ok = _lu_solve(M, rhs)
+        for i in range(18):
+            sol[i] = rhs[i, 0]
     for i in range(18):
-        ok = ok and np.isfinite(sol[i, 0])
-    dx = np.zeros(12)
+        ok = ok and math.isfinite(sol[i])
     if ok:
-        dx = sol[:12, 0] * s[:12]
-        if inverse:
-            for i in range(12):
+        for i in range(12):
+            dx[i] = sol[i] * s[i]
+            if inverse:
                 for j in range(12):
                     Q[i, j] = Minv[i, j] * s[i] * s[j]
-    return dx, Q, not ok
+    return not ok
 
 
-@_once
-def _adjust(x0, observed, X, w, f, pp, max_iterations, tol, v, Q):
-    """The engine's iteration (lsq.adjust) for one problem; fills v (2n,) and Q; returns
-    (x, vtpv, iterations, converged, last, singular, deepest)."""
-    x = x0.copy()
+@_jit
+def _adjust(observed, X, w, f, x0, y0, max_iterations, tol, x, v, Q):
+    """The engine's iteration (lsq.adjust) for one problem from x (in place); fills v (2n,) and Q; returns
+    (vtpv, iterations, converged, last, singular, deepest)."""
     N = np.empty((12, 12))
     g = np.empty(12)
+    dx = np.empty(12)
     l = np.empty(2 * X.shape[0])
-    iterations, converged, singular, last = 0, False, False, np.nan
+    iterations, converged, singular, last = 0, False, False, _NAN
     deepest = 0.0
     for it in range(max_iterations + 1):
-        deepest = _linearize(x, observed, X, w, f, pp, N, g, l)
-        if it == max_iterations or converged or singular:
+        if not singular:  # a failed step leaves x: its linearisation is the last
+            deepest = _linearize(x, observed, X, w, f, x0, y0, N, g, l)
+        final = it == max_iterations or converged or singular
+        bad = _bordered(N, g, x, final, dx, Q)  # the last solve gives the cofactor matrix
+        if final:
+            singular = singular or bad
             break
-        dx, _, bad = _bordered(N, g, x, False)
-        step = np.sqrt(np.sum(dx * dx))
-        if bad or not np.isfinite(step):
+        step, size = 0.0, 0.0
+        for i in range(12):
+            step += dx[i] * dx[i]
+        step = math.sqrt(step)
+        if bad or not math.isfinite(step):
             singular = True
-            break
-        x += dx
+            continue
+        for i in range(12):
+            x[i] += dx[i]
+            size += x[i] * x[i]
         last = step
         iterations += 1
-        converged = step <= tol * (np.sqrt(np.sum(x * x)) + tol)
-    _, Qx, bad = _bordered(N, g, x, True)
-    singular = singular or bad
-    Q[:] = Qx
+        converged = step <= tol * (math.sqrt(size) + tol)
     vtpv = 0.0
     for i in range(X.shape[0]):
         for a in range(2):
             v[2 * i + a] = -l[2 * i + a]
             vtpv += w[i, a] * l[2 * i + a] ** 2
-    return x, vtpv, iterations, converged and not singular, last, singular, deepest
+    return vtpv, iterations, converged and not singular, last, singular, deepest
 
 
-@_once
-def _misfit(x, observed, X, w, f, pp):
-    """(v^T P v of the start, all points in front)."""
+@_jit
+def _misfit(x, observed, X, w, f, x0, y0):
+    """v^T P v of the start x (infinite where not finite), and whether every point is in front."""
     total, front = 0.0, True
     u = np.empty(3)
     for i in range(X.shape[0]):
@@ -482,92 +554,94 @@ def _misfit(x, observed, X, w, f, pp):
             u[k] = ((X[i, 0] - x[0]) * x[3 + k] + (X[i, 1] - x[1]) * x[6 + k]) + (X[i, 2] - x[2]) * x[9 + k]
         front = front and u[2] < 0
         for a in range(2):
-            r = observed[i, a] - (u[a] * (-f / u[2]) + pp[a])
+            r = observed[i, a] - (u[a] * (-f / u[2]) + (x0 if a == 0 else y0))
             total += w[i, a] * r * r
-    return total, front
+    return (total if math.isfinite(total) else math.inf), front
 
 
 @_jit
-def _pack(x, R, center):
-    """x = (centre, R row-major)."""
-    for i in range(3):
-        x[i] = center[i]
-        for j in range(3):
-            x[3 + 3 * i + j] = R[i, j]
+def _finite(x):
+    for i in range(x.shape[0]):
+        if not math.isfinite(x[i]):
+            return False
+    return True
 
 
-@_once
-def _problem(observed, X, w, f, pp, sv, Vt, constants, max_iterations, tol, v, Q, x_out):
-    """One problem: (status, start slot, vtpv, iterations, converged, last); status 1 = solved, 0 = left to numpy."""
-    planar_thickness, determined_ratio, resolved, prune = constants
-    n = X.shape[0]
-    rays = np.empty((n, 2))  # ray directions (x, y, -1) of the corrected image coordinates
-    for i in range(n):
-        for a in range(2):
-            rays[i, a] = (observed[i, a] - pp[a]) / f
-    if n < 6:  # P3P: the numpy path
-        return 0, -1, np.nan, 0, False, np.nan
-    starts = np.full((2, 12), np.nan)
-    if sv[2] > 1e-12 * sv[0]:  # coplanar to rounding: the DLT is not determined (and pruned where it passed)
-        R, center, ok = _start_dlt(rays, X, determined_ratio, resolved)
-        if ok:
-            _pack(starts[0], R, center)
-    if sv[2] < planar_thickness * sv[0]:
-        R, center = _start_homography(rays, X, Vt)
-        _pack(starts[1], R, center)
-    misfit = np.full(2, np.inf)
-    front = np.zeros(2, dtype=np.bool_)
-    for k in range(2):
-        if np.isfinite(starts[k]).all():
-            misfit[k], front[k] = _misfit(starts[k], observed, X, w, f, pp)
-            if not np.isfinite(misfit[k]):
-                misfit[k] = np.inf
-    if not front.any():
-        return 0, -1, np.nan, 0, False, np.nan  # P3P needed: the numpy path
-    best_all, best_front = min(misfit[0], misfit[1]), np.inf
+@_jit
+def _select(observed, X, w, camera, settings, starts, misfit, front, vk, Qk, xk, v, Q, x):
+    """Refine the starts (2, 12) whose misfit is within the pruning factor of the best (or of the best in front),
+    keep the refined one in front, converged, with the smallest v^T P v into v, Q, x; (status, start slot, vtpv,
+    iterations, converged, last |dx|), status 1 = solved, 0 = left to the numpy path (failed or behind)."""
+    prune, max_iterations, tol = settings[3], int(settings[4]), settings[5]
+    best_all, best_front = min(misfit[0], misfit[1]), math.inf
     for k in range(2):
         if front[k]:
             best_front = min(best_front, misfit[k])
-    chosen, key_front, key_converged, key_score = -1, 2, 2, np.inf
-    vk = np.empty_like(v)
-    Qk = np.empty_like(Q)
-    result = (np.nan, 0, False, np.nan)
+    chosen, key_front, key_rank, key_score = -1, 2, 2, math.inf
+    vtpv_kept, iterations_kept, converged_kept, last_kept = _NAN, 0, False, _NAN
     for k in range(2):
-        computed = np.isfinite(misfit[k])
-        if not (computed and (misfit[k] <= prune * best_all or (front[k] and misfit[k] <= prune * best_front))):
+        if not (misfit[k] < math.inf and (misfit[k] <= prune * best_all or (front[k] and misfit[k] <= prune * best_front))):
             continue
-        x, vtpv, iterations, converged, last, singular, deepest = _adjust(
-            starts[k], observed, X, w, f, pp, max_iterations, tol, vk, Qk)
+        for i in range(12):
+            xk[i] = starts[k, i]
+        vtpv, iterations, converged, last, singular, deepest = _adjust(
+            observed, X, w, camera[0], camera[1], camera[2], max_iterations, tol, xk, vk, Qk)
         in_front = 0 if deepest < 0 and not singular else 1
         rank = 0 if converged else 1
-        score = vtpv if np.isfinite(vtpv) and not singular else np.inf
-        if (in_front, rank) < (key_front, key_converged) or (
-                (in_front, rank) == (key_front, key_converged) and score < key_score):
-            key_front, key_converged, key_score, chosen = in_front, rank, score, k
-            v[:], Q[:], x_out[:] = vk, Qk, x
-            result = (vtpv, iterations, converged, last)
-    if chosen < 0 or key_front != 0:  # failed or behind: the numpy path explains
-        return 0, -1, np.nan, 0, False, np.nan
-    return 1, chosen, result[0], result[1], result[2], result[3]
+        score = vtpv if math.isfinite(vtpv) and not singular else math.inf
+        if in_front < key_front or (in_front == key_front and (rank < key_rank or (
+                rank == key_rank and score < key_score))):
+            key_front, key_rank, key_score, chosen = in_front, rank, score, k
+            for i in range(v.shape[0]):
+                v[i] = vk[i]
+            for i in range(12):
+                x[i] = xk[i]
+                for j in range(12):
+                    Q[i, j] = Qk[i, j]
+            vtpv_kept, iterations_kept, converged_kept, last_kept = vtpv, iterations, converged, last
+    if chosen < 0 or key_front != 0:
+        return 0, -1, _NAN, 0, False, _NAN
+    return 1, chosen, vtpv_kept, iterations_kept, converged_kept, last_kept
 
 
 @numba.njit(cache=True, error_model="numpy")
 def _loop(observed, X, w, cameras, shapes, settings):
-    m, n = X.shape[:2]
-    status = np.zeros(m, dtype=np.int64)
-    slot = np.full(m, -1, dtype=np.int64)
-    x = np.full((m, 12), np.nan)
-    v = np.full((m, 2 * n), np.nan)
-    Q = np.full((m, 12, 12), np.nan)
-    vtpv, last = np.full(m, np.nan), np.full(m, np.nan)
-    iterations = np.zeros(m, dtype=np.int64)
+    """Every problem: its starts (DLT where the points are not coplanar to rounding, homography where they are
+    nearly planar), their misfits, then :func:`_select`."""
+    m, n = X.shape[0], X.shape[1]
+    status, slot, iterations = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
     converged = np.zeros(m, dtype=np.bool_)
-    constants = (settings[0], settings[1], settings[2], settings[3])
-    max_iterations, tol = int(settings[4]), settings[5]
-    for p in range(m):
-        status[p], slot[p], vtpv[p], iterations[p], converged[p], last[p] = _problem(
-            observed[p], X[p], w[p], cameras[p, 0], cameras[p, 1:], shapes[p, :3], shapes[p, 3:].reshape(3, 3),
-            constants, max_iterations, tol, v[p], Q[p], x[p])
+    x, v, Q = np.full((m, 12), _NAN), np.full((m, 2 * n), _NAN), np.full((m, 12, 12), _NAN)
+    vtpv, last = np.full(m, _NAN), np.full(m, _NAN)
+    rays, plane = np.empty((n, 2)), np.empty((n, 2))  # ray directions (x, y, -1) of the corrected image points
+    starts, misfit, front = np.empty((2, 12)), np.empty(2), np.zeros(2, dtype=np.bool_)
+    P, H, sv, E, mean = np.empty((3, 4)), np.empty((3, 3)), np.empty(3), np.empty((3, 3)), np.empty(3)
+    vk, Qk, xk = np.empty(2 * n), np.empty((12, 12)), np.empty(12)
+    planar_thickness, determined_ratio, resolved = settings[0], settings[1], settings[2]
+    for p in range(m if n >= 6 else 0):  # fewer points: P3P, the numpy path
+        f, x0, y0 = cameras[p, 0], cameras[p, 1], cameras[p, 2]
+        for i in range(n):
+            rays[i, 0] = (observed[p, i, 0] - x0) / f
+            rays[i, 1] = (observed[p, i, 1] - y0) / f
+        for i in range(12):
+            starts[0, i], starts[1, i] = _NAN, _NAN
+        shape = shapes[p]
+        if shape[2] > 1e-12 * shape[0]:  # not coplanar to rounding (where the DLT is not determined)
+            _null_vector(X[p], rays, P, sv)
+            if not _dlt_pose(P, sv, determined_ratio, resolved, starts[0]):
+                for i in range(12):
+                    starts[0, i] = _NAN
+        if shape[2] < planar_thickness * shape[0]:
+            _plane(X[p], shape, E, mean, plane)
+            _null_vector(plane, rays, H, sv)
+            _homography_pose(H, rays, plane, E, mean, starts[1])
+        for k in range(2):
+            misfit[k], front[k] = math.inf, False
+            if _finite(starts[k]):
+                misfit[k], front[k] = _misfit(starts[k], observed[p], X[p], w[p], f, x0, y0)
+        if front[0] or front[1]:  # else P3P is needed: the numpy path
+            status[p], slot[p], vtpv[p], iterations[p], converged[p], last[p] = _select(
+                observed[p], X[p], w[p], cameras[p], settings, starts, misfit, front, vk, Qk, xk, v[p], Q[p], x[p])
     return status, slot, x, v, Q, vtpv, iterations, converged, last
 
 
@@ -577,7 +651,8 @@ def resection(observed, object_points, weights, f, pp, sv, Vt, constants, option
     values (m, 3) and vectors (m, 3, 3) of the centred object points, the thresholds ``constants``
     (planar thickness, DLT determined ratio and resolution, pruning factor) and the engine's options.
     Returns status (m,) (1 solved, 0 left to the numpy path), the start slot, x (m, 12), residuals
-    (m, 2n), cofactor (m, 12, 12), vtpv, iterations, converged and last |dx|."""
+    (m, 2n), cofactor (m, 12, 12), vtpv, iterations, converged and last |dx|; the arrays of a problem left to
+    the numpy path hold what the kernel reached (the caller replaces them)."""
     def c(a):  # one specialisation: writable, C-contiguous float64
         return np.require(a, dtype=float, requirements=("C", "W"))
 
