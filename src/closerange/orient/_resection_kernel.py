@@ -155,17 +155,20 @@ def _inverse_iteration(G, shift, v, tolerance, steps):
             L[i, j] = t / L[j, j]
     y = np.empty(n)
     w = np.empty(n)
+    inverse = np.empty(n)  # 1 / diag L: products instead of divisions in the solves
+    for i in range(n):
+        inverse[i] = 1.0 / L[i, i]
     for _ in range(int(steps)):
         for i in range(n):  # w = (L L^T)^-1 v, normalised, with the sign of v
             s = v[i]
             for k in range(i):
                 s -= L[i, k] * y[k]
-            y[i] = s / L[i, i]
+            y[i] = s * inverse[i]
         for i in range(n - 1, -1, -1):
             s = y[i]
             for k in range(i + 1, n):
                 s -= L[k, i] * w[k]
-            w[i] = s / L[i, i]
+            w[i] = s * inverse[i]
         dot = 0.0
         for i in range(n):
             dot += w[i] * v[i]
@@ -198,7 +201,9 @@ def _smallest(G, v, sv):
         v[i] = 1.0 + 0.1 * i
     _unit(v, 1.0)
     shift = 1e-14 * trace
-    first = _inverse_iteration(G, shift, v, 1e-15, 60.0)
+    # twelve steps: where the DLT is determined (the two smallest eigenvalues 100 times apart), each step gains
+    # a factor 100 and three or four suffice; with a null space of two dimensions (planar points) it never converges
+    first = _inverse_iteration(G, shift, v, 1e-15, 12.0)
     deflated = np.empty((n, n))  # v moves to the top of the spectrum
     other = np.empty(n)
     for i in range(n):
@@ -395,6 +400,10 @@ def _linearize(x, observed, X, w, f, x0, y0, N, g, l):
     A = np.zeros(12)
     D = np.empty(3)
     u = np.empty(3)
+    nonzero = np.empty((2, 9), dtype=np.int64)  # the unknowns in the row of x (a = 0) and y: d/dR[j, 1 - a] = 0
+    for a in range(2):
+        for rr in range(9):
+            nonzero[a, rr] = rr if rr < 3 else 3 + 3 * ((rr - 3) // 2) + (a if (rr - 3) % 2 == 0 else 2)
     deepest = -math.inf
     for i in range(X.shape[0]):
         for j in range(3):
@@ -415,10 +424,12 @@ def _linearize(x, observed, X, w, f, x0, y0, N, g, l):
             l[2 * i + a] = la
             p = w[i, a]
             for r in range(12):
+                g[r] += p * A[r] * la
+            for rr in range(9):  # the nine non-zero elements of the row
+                r = nonzero[a, rr]
                 par = p * A[r]
-                g[r] += par * la
-                for c in range(r, 12):
-                    N[r, c] += par * A[c]
+                for cc in range(rr, 9):
+                    N[r, nonzero[a, cc]] += par * A[nonzero[a, cc]]
     for r in range(12):
         for c in range(r):
             N[r, c] = N[c, r]
@@ -568,6 +579,67 @@ def _finite(x):
 
 
 @_jit
+def _shape(X, shape):
+    """The singular values (descending) and right singular vectors (rows) of the centred object points X (n, 3),
+    as :func:`closerange._util.checks.spread` gives them, from their scatter matrix by cyclic Jacobi rotations,
+    into shape (12,); False where two points are identical or the points are (nearly) collinear, where the scatter
+    cannot resolve the second singular value (the numpy path explains, or takes the SVD)."""
+    n = X.shape[0]
+    for i in range(n):
+        for j in range(i):
+            if X[i, 0] == X[j, 0] and X[i, 1] == X[j, 1] and X[i, 2] == X[j, 2]:
+                return False
+    mean = np.zeros(3)
+    S = np.zeros((3, 3))
+    V = np.zeros((3, 3))
+    for i in range(n):
+        for j in range(3):
+            mean[j] += X[i, j] / n
+    for i in range(n):
+        for a in range(3):
+            for b in range(3):
+                S[a, b] += (X[i, a] - mean[a]) * (X[i, b] - mean[b])
+    for a in range(3):
+        V[a, a] = 1.0
+    for _ in range(20):
+        off = S[0, 1] ** 2 + S[0, 2] ** 2 + S[1, 2] ** 2
+        if not off > 1e-36 * (S[0, 0] ** 2 + S[1, 1] ** 2 + S[2, 2] ** 2):
+            break
+        for r in range(3):  # the pairs (0 1) (0 2) (1 2): S = J^T S J, V = V J zeroes S[p, q]
+            p, q = (0, 0, 1)[r], (1, 2, 2)[r]
+            if S[p, q] == 0.0:
+                continue
+            theta = (S[q, q] - S[p, p]) / (2.0 * S[p, q])
+            t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+            c = 1.0 / math.sqrt(t * t + 1.0)
+            s = t * c
+            for k in range(3):
+                a, b = S[k, p], S[k, q]
+                S[k, p], S[k, q] = c * a - s * b, s * a + c * b
+            for k in range(3):
+                a, b = S[p, k], S[q, k]
+                S[p, k], S[q, k] = c * a - s * b, s * a + c * b
+            for k in range(3):
+                a, b = V[k, p], V[k, q]
+                V[k, p], V[k, q] = c * a - s * b, s * a + c * b
+    order = np.empty(3, dtype=np.int64)
+    for a in range(3):  # descending eigenvalues
+        order[a] = a
+    for a in range(3):
+        for b in range(2 - a):
+            if S[order[b], order[b]] < S[order[b + 1], order[b + 1]]:
+                order[b], order[b + 1] = order[b + 1], order[b]
+    if not S[order[1], order[1]] > 1e-12 * S[order[0], order[0]]:
+        return False
+    for a in range(3):
+        value = S[order[a], order[a]]
+        shape[a] = math.sqrt(value) if value > 0 else 0.0
+        for k in range(3):
+            shape[3 + 3 * a + k] = V[k, order[a]]
+    return True
+
+
+@_jit
 def _select(observed, X, w, camera, settings, starts, misfit, front, vk, Qk, xk, v, Q, x):
     """Refine the starts (2, 12) whose misfit is within the pruning factor of the best (or of the best in front),
     keep the refined one in front, converged, with the smallest v^T P v into v, Q, x; (status, start slot, vtpv,
@@ -605,9 +677,9 @@ def _select(observed, X, w, camera, settings, starts, misfit, front, vk, Qk, xk,
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _loop(observed, X, w, cameras, shapes, settings):
-    """Every problem: its starts (DLT where the points are not coplanar to rounding, homography where they are
-    nearly planar), their misfits, then :func:`_select`."""
+def _loop(observed, X, w, cameras, settings):
+    """Every problem: the shape of its object points (:func:`_shape`), its starts (DLT where the points are not
+    coplanar to rounding, homography where they are nearly planar), their misfits, then :func:`_select`."""
     m, n = X.shape[0], X.shape[1]
     status, slot, iterations = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
     converged = np.zeros(m, dtype=np.bool_)
@@ -615,7 +687,7 @@ def _loop(observed, X, w, cameras, shapes, settings):
     vtpv, last = np.full(m, _NAN), np.full(m, _NAN)
     rays, plane = np.empty((n, 2)), np.empty((n, 2))  # ray directions (x, y, -1) of the corrected image points
     starts, misfit, front = np.empty((2, 12)), np.empty(2), np.zeros(2, dtype=np.bool_)
-    P, H, sv, E, mean = np.empty((3, 4)), np.empty((3, 3)), np.empty(3), np.empty((3, 3)), np.empty(3)
+    P, H, sv, E, mean, shape = np.empty((3, 4)), np.empty((3, 3)), np.empty(3), np.empty((3, 3)), np.empty(3), np.empty(12)
     vk, Qk, xk = np.empty(2 * n), np.empty((12, 12)), np.empty(12)
     planar_thickness, determined_ratio, resolved = settings[0], settings[1], settings[2]
     for p in range(m if n >= 6 else 0):  # fewer points: P3P, the numpy path
@@ -623,9 +695,10 @@ def _loop(observed, X, w, cameras, shapes, settings):
         for i in range(n):
             rays[i, 0] = (observed[p, i, 0] - x0) / f
             rays[i, 1] = (observed[p, i, 1] - y0) / f
+        if not _shape(X[p], shape):
+            continue
         for i in range(12):
             starts[0, i], starts[1, i] = _NAN, _NAN
-        shape = shapes[p]
         if shape[2] > 1e-12 * shape[0]:  # not coplanar to rounding (where the DLT is not determined)
             _null_vector(X[p], rays, P, sv)
             if not _dlt_pose(P, sv, determined_ratio, resolved, starts[0]):
@@ -645,21 +718,15 @@ def _loop(observed, X, w, cameras, shapes, settings):
     return status, slot, x, v, Q, vtpv, iterations, converged, last
 
 
-def resection(observed, object_points, weights, f, pp, sv, Vt, constants, options):
-    """The compiled resection of a flat batch: ``observed`` (m, n, 2) corrected image
-    coordinates, ``object_points`` (m, n, 3), ``weights`` (m, n, 2), ``f`` (m,), ``pp`` (m, 2), the singular
-    values (m, 3) and vectors (m, 3, 3) of the centred object points, the thresholds ``constants``
-    (planar thickness, DLT determined ratio and resolution, pruning factor) and the engine's options.
-    Returns status (m,) (1 solved, 0 left to the numpy path), the start slot, x (m, 12), residuals
-    (m, 2n), cofactor (m, 12, 12), vtpv, iterations, converged and last |dx|; the arrays of a problem left to
-    the numpy path hold what the kernel reached (the caller replaces them)."""
+def resection(observed, object_points, weights, cameras, constants, options):
+    """The compiled resection of a flat batch: ``observed`` (m, n, 2) corrected image coordinates,
+    ``object_points`` (m, n, 3), ``weights`` (m, n, 2), ``cameras`` (m, 3) = (f, x0, y0) of each problem, the
+    thresholds ``constants`` (planar thickness, DLT determined ratio and resolution, pruning factor) and the
+    engine's options. Returns status (m,) (1 solved, 0 left to the numpy path), the start slot, x (m, 12),
+    residuals (m, 2n), cofactor (m, 12, 12), vtpv, iterations, converged and last |dx| (NaN and 0 where the
+    numpy path takes over)."""
     def c(a):  # one specialisation: writable, C-contiguous float64
-        return np.require(a, dtype=float, requirements=("C", "W"))
+        return a if a.dtype == float and a.flags.c_contiguous and a.flags.writeable else np.array(a, dtype=float)
 
-    m = len(object_points)
-    cameras = np.empty((m, 3))  # packed: numba's dispatch costs per argument
-    cameras[:, 0], cameras[:, 1:] = f, pp
-    shapes = np.empty((m, 12))
-    shapes[:, :3], shapes[:, 3:] = sv, np.reshape(Vt, (m, 9))
-    settings = np.array(tuple(constants) + (options.max_iterations, options.step_tolerance), dtype=float)
-    return _loop(c(observed), c(object_points), c(weights), cameras, shapes, settings)
+    settings = np.array((*constants, options.max_iterations, options.step_tolerance), dtype=float)
+    return _loop(c(observed), c(object_points), c(weights), cameras, settings)

@@ -86,6 +86,7 @@ _COLLINEAR = 1e-10  # s2 / s1 below which the object points are collinear
 _DLT_DETERMINED = 10.0  # the DLT is determined when its two smallest singular values differ by this factor ...
 _DLT_RESOLVED = 1e-8  # ... and the second smallest exceeds this fraction of the largest
 _PRUNE = 100.0  # candidates whose start misfit exceeds this factor times the best one are not refined
+_DEFAULTS = lsq.Options()  # made once: a single call should not pay for its construction and checks
 START_SLOTS = ("dlt", "homography", "p3p", "p3p", "p3p", "p3p")
 _START_NAMES = {
     "dlt": "normalised linear DLT on the calibrated rays",
@@ -276,7 +277,10 @@ def resection(xy, XYZ, camera, sigma=None, options=None):
     options : closerange.lsq.Options, optional
         Iteration control for the engine, and ``kernel``: the compiled twin of
         this function's array code (numba; ``"auto"`` takes it for batches of
-        50 problems or more, ``"numba"`` for any call), same numbers to rounding.
+        50 problems or more and, once it has run in the process, for every
+        call; ``"numba"`` for any call), the same numbers to about 1e-12
+        (the start or the iteration count may differ where two starts reach
+        the same minimum).
 
     Returns
     -------
@@ -324,12 +328,13 @@ def resection(xy, XYZ, camera, sigma=None, options=None):
     >>> eo.angles(degrees=True).round(6) + 0.0
     array([-30.,   0.,   0.])
     """
-    options = lsq.checked_options(options)
-    image_points, object_points, weights, batch, camera, shape = _prepare(xy, XYZ, camera, sigma)
+    options = _DEFAULTS if options is None else lsq.checked_options(options)
+    image_points, object_points, weights, batch, camera, XYZ = _prepare(xy, XYZ, camera, sigma)
     m = len(image_points)
-    solved, refined, slot, alternatives = _compiled(image_points, object_points, weights, camera, shape, options)
-    rest = np.flatnonzero(~solved)
-    if rest.size:
+    solved, refined, slot, alternatives = _compiled(image_points, object_points, weights, camera, options)
+    if not solved.all():
+        rest = np.flatnonzero(~solved)
+        shape = _object_shape(XYZ, batch)  # identical or collinear object points: the error names them
         part = _resection_numpy(image_points[rest], object_points[rest], None if weights is None else weights[rest],
                                 camera.take(rest), (shape[0][rest], shape[1][rest]), options, rest, batch)
         if rest.size == m:
@@ -354,20 +359,21 @@ def resection(xy, XYZ, camera, sigma=None, options=None):
     )
 
 
-def _compiled(image_points, object_points, weights, camera, shape, options):
-    """The problems the numba kernel (:mod:`._kernels`) solves, when numba is installed: (solved (m,), the engine's
-    result (m, ...) of the kept candidates, their start slots (m,), the alternatives (empty lists))."""
+def _compiled(image_points, object_points, weights, camera, options):
+    """The problems the numba kernel (:mod:`._kernels`) solves, when it runs: (solved (m,), the engine's result
+    (m, ...) of the kept candidates, their start slots (m,), the alternatives (empty lists)). The kernel checks
+    the object points itself (identical, collinear) and leaves such problems to the array path, which explains."""
     m, n = image_points.shape[:2]
-    solved = np.zeros(m, dtype=bool)
     if n < 6 or not _kernels.wanted(options.kernel, m):
-        return solved, None, None, None
+        return np.zeros(m, dtype=bool), None, None, None
     w = np.ones(image_points.shape) if weights is None else weights
+    cameras = np.empty((m, 3))  # (f, x0, y0) of each problem
+    cameras[:, 0], cameras[:, 1], cameras[:, 2] = camera.f, camera.x0, camera.y0
     status, slot, x, v, Q, vtpv, iterations, converged, last = _kernels.resection(
-        camera.corrected(image_points), object_points, w,
-        camera.f, camera.principal_point, shape[0], shape[1],
+        camera.corrected(image_points), object_points, w, cameras,
         (PLANAR_THICKNESS, _DLT_DETERMINED, _DLT_RESOLVED, _PRUNE), options)
     w = w.reshape(m, -1)
-    n_observations = np.count_nonzero(w > 0, axis=-1)
+    n_observations = np.full(m, 2 * n) if weights is None else np.count_nonzero(w > 0, axis=-1)
     r, sigma0 = lsq.redundancy_sigma0(vtpv, n_observations, len(NAMES), 6)
     refined = lsq.Adjustment(
         title=ResectionModel.title, names=NAMES, x=x, residuals=v, weights=w, vtpv=vtpv, n_observations=n_observations,
@@ -544,8 +550,8 @@ def resection_start(xy, XYZ, camera):
     >>> str(start.method[1]), start.center[1].round(9) + 0.0
     ('homography', array([-10.,   2.,   1.]))
     """
-    image_points, object_points, _, batch, camera, shape = _prepare(xy, XYZ, camera, None)
-    start = _start(image_points, object_points, camera, shape)
+    image_points, object_points, _, batch, camera, XYZ = _prepare(xy, XYZ, camera, None)
+    start = _start(image_points, object_points, camera, _object_shape(XYZ, batch))
     return dataclasses.replace(start, **{
         name: np.reshape(getattr(start, name), batch + np.shape(getattr(start, name))[1:])
         for name in ("R", "center", "valid", "in_front")
@@ -674,7 +680,7 @@ def _sigma(sigma, n):
 
 def _prepare(xy, XYZ, camera, sigma):
     """Validated, broadcast and flattened (image (m, n, 2), object (m, n, 3), weights (m, n, 2) or None, batch,
-    the camera of each problem (:meth:`Camera.flat`), the shape of the object points (:func:`_shape`))."""
+    the camera of each problem (:meth:`Camera.flat`), the validated XYZ before broadcasting)."""
     if not isinstance(camera, Camera):
         raise InputError(f"camera must be a closerange.Camera, got {type(camera).__name__}")
     xy = points(xy, "xy", 2)
@@ -687,22 +693,28 @@ def _prepare(xy, XYZ, camera, sigma):
     s = None if sigma is None else _sigma(sigma, n)
     shapes = [xy.shape[:-2], XYZ.shape[:-2]] + ([] if s is None else [s.shape[:-2]]) + [camera.shape]
     try:
-        batch = np.broadcast_shapes(*shapes)
+        batch = shapes[0] if shapes.count(shapes[0]) == len(shapes) else np.broadcast_shapes(*shapes)
     except ValueError:
         names = ("xy", "XYZ") + (() if s is None else ("sigma",)) + ("camera",)
         raise InputError("the batch dimensions of " + ", ".join(
             f"{name} {shape}" for name, shape in zip(names, shapes)) + " do not broadcast") from None
     if 0 in batch:
         raise InputError(f"xy and XYZ hold no problem: the batch shape is {batch}")
-    shape = _check_object_points(XYZ)
     flat = batch + (n,)
     image_points = (xy if xy.shape[:-2] == batch else np.broadcast_to(xy, flat + (2,))).reshape(-1, n, 2)
-    if XYZ.shape[:-2] != batch:  # the shape of shared object points serves every problem
-        repeat = np.broadcast_to(np.arange(int(np.prod(XYZ.shape[:-2]))).reshape(XYZ.shape[:-2]), batch).reshape(-1)
-        shape = shape[0][repeat], shape[1][repeat]
     object_points = (XYZ if XYZ.shape[:-2] == batch else np.broadcast_to(XYZ, flat + (3,))).reshape(-1, n, 3)
     weights = None if s is None else np.broadcast_to(1.0 / s**2, flat + (2,)).reshape(-1, n, 2)
-    return image_points, object_points, weights, batch, camera.flat(batch), shape
+    return image_points, object_points, weights, batch, camera.flat(batch), XYZ
+
+
+def _object_shape(XYZ, batch):
+    """:func:`_check_object_points` of the validated XYZ, for each problem of the flat batch of shape ``batch``
+    (the shape of shared object points serves every problem)."""
+    shape = _check_object_points(XYZ)
+    if XYZ.shape[:-2] != batch:
+        repeat = np.broadcast_to(np.arange(int(np.prod(XYZ.shape[:-2]))).reshape(XYZ.shape[:-2]), batch).reshape(-1)
+        shape = shape[0][repeat], shape[1][repeat]
+    return shape
 
 
 def _check_object_points(XYZ):
