@@ -1,4 +1,6 @@
 """Space resection (Lu Jue section 2): model, closed-form starts, chain, statistics, bad input."""
+import importlib.util
+
 import cv2
 import numpy as np
 import pytest
@@ -11,13 +13,13 @@ from closerange.exceptions import DatumDefectError, DegenerateGeometryError, Inp
 from closerange.orient.resection import (
     START_SLOTS,
     ResectionModel,
-    _refine,
     resection,
     resection_start,
 )
 from closerange.simulate.house import house
 
 CAMERA = closerange.Camera(20.0, x0=0.1, y0=-0.2)
+NUMBA = importlib.util.find_spec("numba") is not None
 
 
 # --------------------------------------------------------------------------
@@ -263,7 +265,8 @@ def test_a_candidate_with_singular_normal_equations_does_not_fail_the_batch():
     xy, XYZ, R, centers = random_problems(45, 10, 40, [("volume", 5)])
     x0 = np.concatenate([centers, R.reshape(-1, 9)], axis=-1)
     x0[3, 3:] = 0.0
-    refined = _refine((CAMERA, xy, XYZ, None), x0, lsq.Options())
+    with np.errstate(all="ignore"):  # the candidate with R = 0 divides by zero depths
+        refined = lsq.adjust(ResectionModel(CAMERA, xy, XYZ), x0, raise_singular=False)
     failed = refined.singular
     assert failed.tolist() == [False, False, False, True, False]
     assert np.abs(refined.x[~failed] - x0[~failed]).max() < 1e-9
@@ -451,19 +454,30 @@ def _noisy_mix(seed, n=12):
     return xy + np.random.default_rng(seed + 1).normal(scale=2e-3, size=xy.shape), XYZ, R, centers
 
 
-@pytest.mark.skipif(not closerange.orient._kernels.available(), reason="numba not installed")
+@pytest.mark.skipif(not NUMBA, reason="numba not installed")
 @pytest.mark.parametrize("weighted", [False, True])
 def test_compiled_kernel_gives_the_numbers_of_the_array_path(weighted):
+    """To 1e-10 (the pose relative, residuals relative to f, sigma0 and cofactors relative), so that a default
+    call, which takes the kernel once it has run in the process, does not depend on what ran before it."""
     xy, XYZ, R, centers = _noisy_mix(5)
     sigma = np.random.default_rng(6).uniform(1e-3, 3e-3, xy.shape) if weighted else None
     compiled = resection(xy, XYZ, CAMERA, sigma, lsq.Options(kernel="numba"))
     array = resection(xy, XYZ, CAMERA, sigma, lsq.Options(kernel="numpy"))
     np.testing.assert_array_equal(compiled.start, array.start)
     np.testing.assert_array_equal(compiled.iterations, array.iterations)
-    for name in ("R", "center", "residuals", "sigma0", "cofactor"):
-        a, b = getattr(compiled, name), getattr(array, name)
-        scale = np.abs(b).max(axis=tuple(range(1, b.ndim)), keepdims=True) if b.ndim > 1 else np.abs(b)
-        assert np.abs(a - b).max() <= 1e-9 * scale.max(), name
+
+    def assert_same(a, b):
+        assert np.abs(a.R - b.R).max() <= 1e-10 and np.abs(a.center - b.center).max() <= 1e-10 * object_size(XYZ).max()
+        assert np.abs(a.residuals - b.residuals).max() <= 1e-10 * CAMERA.f
+        for name in ("sigma0", "cofactor"):
+            x, y = getattr(a, name), getattr(b, name)
+            assert np.abs(x - y).max() <= 1e-10 * np.abs(y).max(), name
+
+    assert_same(compiled, array)
+    for i in (0, 13, 20):  # single calls on the default options, after the kernel ran
+        one = resection(xy[i], XYZ[i], CAMERA, None if sigma is None else sigma[i])
+        assert_same(one, resection(xy[i], XYZ[i], CAMERA, None if sigma is None else sigma[i],
+                                   lsq.Options(kernel="numpy")))
     exact = resection(*random_problems(7, 10, 30.0, (("volume", 8), ("planar", 8)))[:2], CAMERA,
                       options=lsq.Options(kernel="numba"))
     truth = random_problems(7, 10, 30.0, (("volume", 8), ("planar", 8)))
@@ -477,7 +491,7 @@ def test_kernel_option_is_checked():
 
 @pytest.mark.parametrize("kernel", ["numpy", "numba"])
 def test_a_batch_of_cameras_gives_the_per_problem_results(kernel):
-    if kernel == "numba" and not closerange.orient._kernels.available():
+    if kernel == "numba" and not NUMBA:
         pytest.skip("numba not installed")
     rng = np.random.default_rng(11)
     count = 8
@@ -501,19 +515,27 @@ def test_a_batch_of_cameras_gives_the_per_problem_results(kernel):
         resection(xy[:3], XYZ[:3], batch, options=options)
 
 
-def test_spread_of_point_sets_is_their_svd():
-    from closerange._util.checks import spread
-
-    rng = np.random.default_rng(31)
-    sets = rng.normal(size=(6, 20, 3)) * [10.0, 3.0, 0.5]
-    line = rng.normal(size=(20, 1)) * [[1.0, 2.0, -1.0]]
-    sets[4] = line + rng.normal(size=(20, 3)) * 1e-7  # nearly collinear: the scatter cannot resolve it
-    sets[5] = line  # collinear
-    centred = sets - sets.mean(axis=1, keepdims=True)
-    sv, Vt = spread(centred)
-    _, sv_svd, Vt_svd = np.linalg.svd(centred, full_matrices=False)
-    np.testing.assert_allclose(sv[:, :2], sv_svd[:, :2], rtol=1e-12)
-    np.testing.assert_allclose(sv[:5, 2], sv_svd[:5, 2], rtol=1e-6)  # the smallest to rounding of the scatter
-    assert sv[5, 1] <= 1e-14 * sv[5, 0] and sv[4, 1] == pytest.approx(sv_svd[4, 1], rel=1e-12)
-    for k in range(5):  # the same axes up to their signs
-        np.testing.assert_allclose(np.abs(np.sum(Vt[k] * Vt_svd[k], axis=-1)), 1.0, atol=1e-9)
+@pytest.mark.parametrize("kernel", ["numpy", "numba"])
+def test_collinear_and_nearly_collinear_object_points_are_told_apart(kernel):
+    """A line of points is refused (where the 3 x 3 scatter cannot resolve the second singular value, the SVD of
+    the points decides); points 1e-4 of their extent off a line are not, and come back to the truth; identical
+    points are named, in every kernel."""
+    if kernel == "numba" and not NUMBA:
+        pytest.skip("numba not installed")
+    options = lsq.Options(kernel=kernel)
+    xy, XYZ, R, centers = random_problems(32, 9, 30.0, [("volume", 3)])
+    direction = np.array([1.0, np.sqrt(2.0), -np.pi])
+    t = np.random.default_rng(33).uniform(-10.0, 10.0, (3, 9, 1))
+    line = centers[:, None] + 40.0 * R[:, :, 2][:, None] * -1.0 + t * direction  # in front of each camera
+    offset = 1e-4 * 10.0 * np.random.default_rng(34).normal(size=line.shape)
+    for points in (line, line + offset):
+        assert (((points - centers[:, None]) @ R)[..., 2] < 0).all()
+    with pytest.raises(DegenerateGeometryError, match="all object points are collinear in problem 0"):
+        resection(CAMERA.project(R, centers, line), line, CAMERA, options=options)
+    thin = line + offset
+    eo = resection(CAMERA.project(R, centers, thin), thin, CAMERA, options=options)
+    assert_truth(eo, R, centers, thin, 1e-10)
+    twice = XYZ.copy()
+    twice[2, 7] = twice[2, 4]
+    with pytest.raises(InputError, match="object points 4 and 7 are identical in problem 2"):
+        resection(xy, twice, CAMERA, options=options)
