@@ -726,7 +726,7 @@ def resection(observed, object_points, weights, cameras, constants, options):
     residuals (m, 2n), cofactor (m, 12, 12), vtpv, iterations, converged and last |dx| (NaN and 0 where the
     numpy path takes over)."""
     def c(a):  # one specialisation: writable, C-contiguous float64
-        return a if a.dtype == float and a.flags.c_contiguous and a.flags.writeable else np.array(a, dtype=float)
+        return a if a.dtype == float and a.flags.c_contiguous and a.flags.writeable else np.array(a, float, order="C")
 
     settings = np.array((*constants, options.max_iterations, options.step_tolerance), dtype=float)
     return _loop(c(observed), c(object_points), c(weights), cameras, settings)
