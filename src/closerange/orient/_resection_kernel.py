@@ -134,6 +134,25 @@ def _unit(v, sign):
 
 
 @_jit
+def _cholesky(G, shift, L):
+    """G + shift I = L L^T into the lower triangle of L; False where G + shift I is not positive definite."""
+    n = G.shape[0]
+    for j in range(n):
+        s = G[j, j] + shift
+        for k in range(j):
+            s -= L[j, k] ** 2
+        if not s > 0:
+            return False
+        L[j, j] = math.sqrt(s)
+        for i in range(j + 1, n):
+            t = G[i, j]
+            for k in range(j):
+                t -= L[i, k] * L[j, k]
+            L[i, j] = t / L[j, j]
+    return True
+
+
+@_jit
 def _inverse_iteration(G, shift, v, tolerance, steps):
     """The eigenvector of the symmetric positive semi-definite G nearest to 0 by inverse iteration on
     G + shift I (Cholesky) from the unit vector v (in place), until it moves by at most ``tolerance``
@@ -141,18 +160,8 @@ def _inverse_iteration(G, shift, v, tolerance, steps):
     quotient (NaN if the Cholesky factorisation fails)."""
     n = G.shape[0]
     L = np.zeros((n, n))
-    for j in range(n):
-        s = G[j, j] + shift
-        for k in range(j):
-            s -= L[j, k] ** 2
-        if not s > 0:
-            return _NAN
-        L[j, j] = math.sqrt(s)
-        for i in range(j + 1, n):
-            t = G[i, j]
-            for k in range(j):
-                t -= L[i, k] * L[j, k]
-            L[i, j] = t / L[j, j]
+    if not _cholesky(G, shift, L):
+        return _NAN
     y = np.empty(n)
     w = np.empty(n)
     inverse = np.empty(n)  # 1 / diag L: products instead of divisions in the solves
@@ -187,12 +196,14 @@ def _inverse_iteration(G, shift, v, tolerance, steps):
 
 
 @_jit
-def _smallest(G, v, sv):
-    """Of the Gram matrix G: the eigenvector of the smallest eigenvalue into v, and into sv the square roots of
-    the largest, the second smallest and the smallest eigenvalue (the singular values that
-    :func:`closerange.orient.dlt.homogeneous_dlt` takes from ``eigh``). The smallest pair to convergence; the
-    other two, which only enter the tests of a determined DLT (factors 10 and 1e-8 in the singular values), to
-    about 1 % (at most ten steps of inverse and of power iteration; an estimate from above)."""
+def _smallest(G, v, ratio, resolved):
+    """The eigenvector of the smallest eigenvalue of the Gram matrix G into v (to convergence), and whether the
+    linear DLT is determined as :func:`closerange.orient.resection.resection` decides it from ``eigh``: its
+    second smallest singular value above ``ratio`` times the smallest and ``resolved`` times the largest, i.e.
+    G less (ratio^2 lambda_1 or resolved^2 lambda_max) I positive definite once v is moved to the top of the
+    spectrum (a Cholesky factorisation). For lambda_max its bound the trace (at most 12 times it): that part of
+    the test is at the level of rounding, where points coplanar to rounding leave a DLT that the misfit prunes
+    anyway. ``ratio = 0``: no test (True)."""
     n = G.shape[0]
     trace = 0.0
     for i in range(n):
@@ -200,56 +211,25 @@ def _smallest(G, v, sv):
     for i in range(n):
         v[i] = 1.0 + 0.1 * i
     _unit(v, 1.0)
-    shift = 1e-14 * trace
     # twelve steps: where the DLT is determined (the two smallest eigenvalues 100 times apart), each step gains
     # a factor 100 and three or four suffice; with a null space of two dimensions (planar points) it never converges
-    first = _inverse_iteration(G, shift, v, 1e-15, 12.0)
+    first = _inverse_iteration(G, 1e-14 * trace, v, 1e-15, 12.0)
+    if not ratio > 0:
+        return True
+    if not first == first:  # the Cholesky factorisation failed
+        return False
+    threshold = max(ratio * ratio * max(first, 0.0), resolved * resolved * trace)
     deflated = np.empty((n, n))  # v moves to the top of the spectrum
-    other = np.empty(n)
     for i in range(n):
-        other[i] = 1.0 - 0.1 * i
         for k in range(n):
             deflated[i, k] = G[i, k] + trace * v[i] * v[k]
-    dot = 0.0
-    for i in range(n):
-        dot += other[i] * v[i]
-    for i in range(n):
-        other[i] -= dot * v[i]
-    _unit(other, 1.0)
-    second = _inverse_iteration(deflated, shift, other, 1e-2, 10.0)
-    u = np.empty(n)
-    w = np.empty(n)
-    for i in range(n):
-        u[i] = 1.0 / math.sqrt(n)
-    largest = 0.0
-    for _ in range(10):
-        previous, largest = largest, 0.0
-        for i in range(n):
-            w[i] = 0.0
-            for k in range(n):
-                w[i] += G[i, k] * u[k]
-            largest += u[i] * w[i]
-        norm = 0.0
-        for i in range(n):
-            norm += w[i] * w[i]
-        norm = math.sqrt(norm)
-        for i in range(n):
-            u[i] = w[i] / norm
-        if abs(largest - previous) <= 1e-2 * largest:
-            break
-    sv[0], sv[1], sv[2] = _root(largest), _root(second), _root(first)
+    return _cholesky(deflated, -threshold, np.zeros((n, n)))
 
 
 @_jit
-def _root(value):
-    """sqrt(max(value, 0)), NaN for NaN."""
-    return math.sqrt(value) if value > 0 else (value if value != value else 0.0)
-
-
-@_jit
-def _null_vector(source, target, P, sv):
+def _null_vector(source, target, P, ratio, resolved):
     """Hartley-conditioned linear DLT (target, 1) ~ P (source, 1) from the Gram matrix of the design matrix:
-    P (3, d + 1) with the conditioning undone, and sv (3,) the largest and the two smallest singular values."""
+    P (3, d + 1) with the conditioning undone; whether it is determined (:func:`_smallest`)."""
     n, d = source.shape
     k = d + 1
     ms, mt = np.zeros(3), np.zeros(2)
@@ -288,7 +268,7 @@ def _null_vector(source, target, P, sv):
         for q in range(p):
             G[p, q] = G[q, p]
     null = np.empty(3 * k)
-    _smallest(G, null, sv)
+    determined = _smallest(G, null, ratio, resolved)
     for j in range(k):  # undo the target's conditioning, then times Ts = [[ss I, -ss ms], [0, 1]]
         for a in range(2):
             P[a, j] = null[a * k + j] / st + mt[a] * null[2 * k + j]
@@ -299,12 +279,12 @@ def _null_vector(source, target, P, sv):
             shift += P[a, j] * ms[j]
             P[a, j] *= ss
         P[a, d] -= ss * shift
+    return determined
 
 
 @_jit
-def _dlt_pose(P, sv, determined_ratio, resolved, x):
-    """The pose of the DLT P (3, 4) on the rays (x, y, -1) into x (centre, R row-major); whether the DLT is
-    determined by its singular values sv (the largest, the two smallest)."""
+def _dlt_pose(P, x):
+    """The pose of the DLT P (3, 4) on the rays (x, y, -1) into x (centre, R row-major)."""
     M = np.empty((3, 3))
     for j in range(3):
         for i in range(3):
@@ -327,7 +307,6 @@ def _dlt_pose(P, sv, determined_ratio, resolved, x):
         x[i] = null[i] / null[3]
         for j in range(3):
             x[3 + 3 * i + j] = T[j, i]  # R = T^T
-    return sv[1] > determined_ratio * sv[2] and sv[1] > resolved * sv[0]
 
 
 @_jit
@@ -687,7 +666,7 @@ def _loop(observed, X, w, cameras, settings):
     vtpv, last = np.full(m, _NAN), np.full(m, _NAN)
     rays, plane = np.empty((n, 2)), np.empty((n, 2))  # ray directions (x, y, -1) of the corrected image points
     starts, misfit, front = np.empty((2, 12)), np.empty(2), np.zeros(2, dtype=np.bool_)
-    P, H, sv, E, mean, shape = np.empty((3, 4)), np.empty((3, 3)), np.empty(3), np.empty((3, 3)), np.empty(3), np.empty(12)
+    P, H, E, mean, shape = np.empty((3, 4)), np.empty((3, 3)), np.empty((3, 3)), np.empty(3), np.empty(12)
     vk, Qk, xk = np.empty(2 * n), np.empty((12, 12)), np.empty(12)
     planar_thickness, determined_ratio, resolved = settings[0], settings[1], settings[2]
     for p in range(m if n >= 6 else 0):  # fewer points: P3P, the numpy path
@@ -700,13 +679,11 @@ def _loop(observed, X, w, cameras, settings):
         for i in range(12):
             starts[0, i], starts[1, i] = _NAN, _NAN
         if shape[2] > 1e-12 * shape[0]:  # not coplanar to rounding (where the DLT is not determined)
-            _null_vector(X[p], rays, P, sv)
-            if not _dlt_pose(P, sv, determined_ratio, resolved, starts[0]):
-                for i in range(12):
-                    starts[0, i] = _NAN
+            if _null_vector(X[p], rays, P, determined_ratio, resolved):
+                _dlt_pose(P, starts[0])
         if shape[2] < planar_thickness * shape[0]:
             _plane(X[p], shape, E, mean, plane)
-            _null_vector(plane, rays, H, sv)
+            _null_vector(plane, rays, H, 0.0, 0.0)
             _homography_pose(H, rays, plane, E, mean, starts[1])
         for k in range(2):
             misfit[k], front[k] = math.inf, False
