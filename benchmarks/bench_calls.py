@@ -10,9 +10,11 @@ what a user pays. On the noise-free problem sets of benchmarks/_problems.py
 ``--repeats`` times in turn (the machine may be shared: the range is shown):
 
 * space resection, 25 points, R uniform over SO(3): (a) one
-  ``closerange.resection`` call per problem (the array path, and the numba
-  kernel with ``Options(kernel="numba")``), (b) one batched call (the array
-  path, and ``"auto"``, which takes the kernel for 50 problems or more), (c) OpenCV
+  ``closerange.resection`` call per problem (the array path, the numba
+  kernel with ``Options(kernel="numba")``, and the default options, which
+  take the kernel once it has run in the process, as it has here), (b) one
+  batched call (the array path, and ``"auto"``, which takes the kernel for
+  50 problems or more), (c) OpenCV
   ``solvePnP(SOLVEPNP_SQPNP)`` per problem, (d) PoseLib
   ``estimate_absolute_pose`` per problem (P3P RANSAC with local optimisation and
   refinement: PoseLib has no all-points closed form for the calibrated pose),
@@ -30,7 +32,8 @@ ratio of the medians to the reference peer, the process CPU time per problem
 (the least over the repeats, less disturbed by other work on the machine) and
 its ratio, and the worst error against the truth (rotation rad, position
 relative), so that speed is compared at equal accuracy. ``--profile`` adds where one resection call spends its time
-(cProfile, the closerange functions by cumulative time).
+(cProfile, the closerange functions by cumulative time); ``--compile`` the time a new process takes to compile the
+resection kernel (numba's disk cache in a fresh temporary folder) and to load it from that cache.
 """
 import os
 
@@ -40,7 +43,9 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUME
 import argparse  # noqa: E402
 import cProfile  # noqa: E402
 import pstats  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
+import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -149,6 +154,7 @@ def resection_table(count, seed, repeats):
 
     methods = [("closerange.resection, per problem (array path)", single("numpy")),
                ("closerange.resection, per problem, kernel=numba", single("numba")),
+               ("closerange.resection, per problem, default options", single("auto")),
                ("closerange.resection, batched (array path)", batched("numpy")),
                ("closerange.resection, batched (auto: numba)", batched("auto")),
                ("OpenCV solvePnP SQPNP, per problem", sqpnp)]
@@ -249,6 +255,32 @@ def profile_resection(count, seed, kernel):
               f"{calls / count:>7.1f} calls/call")
 
 
+_FIRST_CALL = """
+import time
+t = time.perf_counter()
+import numpy as np
+from closerange import Camera, lsq
+from closerange.orient.resection import resection
+camera = Camera(50.0)
+XYZ = np.random.default_rng(0).uniform(-10, 10, (2, 8, 3)) + [0, 0, -50.0]  # in front of a camera at 0
+t0 = time.perf_counter()
+resection(camera.project(np.eye(3), np.zeros(3), XYZ), XYZ, camera, options=lsq.Options(kernel="numba"))
+print(time.perf_counter() - t0, t0 - t)
+"""
+
+
+def compile_time():
+    """Seconds of the first kernel call in a new process: compiling (an empty disk cache), then loading."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        for what in ("compile (empty numba cache)", "load from the disk cache"):
+            t = time.perf_counter()
+            first, imports = map(float, subprocess.run([sys.executable, "-c", _FIRST_CALL], env=env, check=True,
+                                                       capture_output=True, text=True).stdout.split())
+            print(f"  resection kernel, {what:<30}{first:7.2f} s (the process {time.perf_counter() - t:.2f} s, "
+                  f"imports {imports:.2f} s)")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--problems", type=int, default=500)
@@ -256,6 +288,7 @@ def main():
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--profile", action="store_true", help="profile one resection call")
     parser.add_argument("--steps", default="resection,relative,absolute")
+    parser.add_argument("--compile", action="store_true", help="time the kernel's first compilation and loading")
     args = parser.parse_args()
     print(f"bench_calls: {args.problems} problems, {args.repeats} repeats, seed {args.seed}; one thread; "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
@@ -265,6 +298,9 @@ def main():
     tables = {"resection": resection_table, "relative": relative_table, "absolute": absolute_table}
     for step in args.steps.split(","):
         tables[step](args.problems, args.seed, args.repeats)
+    if args.compile:
+        print("\n== the first call of a new process")
+        compile_time()
     if args.profile:
         for kernel in ("numpy", "numba"):
             profile_resection(min(args.problems, 200), args.seed, kernel)

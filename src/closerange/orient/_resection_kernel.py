@@ -74,12 +74,14 @@ def _lu_solve(A, X):
                     A[i, j] -= m * A[k, j]
                 for j in range(r):
                     X[i, j] -= m * X[k, j]
-    for k in range(n - 1, -1, -1):
+    for k in range(n - 1, -1, -1):  # row by row: the inner loops run along the rows of X
+        for i in range(k + 1, n):
+            a = A[k, i]
+            for j in range(r):
+                X[k, j] -= a * X[i, j]
+        d = 1.0 / A[k, k]
         for j in range(r):
-            s = X[k, j]
-            for i in range(k + 1, n):
-                s -= A[k, i] * X[i, j]
-            X[k, j] = s / A[k, k]
+            X[k, j] *= d
     return True
 
 
@@ -379,10 +381,6 @@ def _linearize(x, observed, X, w, f, x0, y0, N, g, l):
     A = np.zeros(12)
     D = np.empty(3)
     u = np.empty(3)
-    nonzero = np.empty((2, 9), dtype=np.int64)  # the unknowns in the row of x (a = 0) and y: d/dR[j, 1 - a] = 0
-    for a in range(2):
-        for rr in range(9):
-            nonzero[a, rr] = rr if rr < 3 else 3 + 3 * ((rr - 3) // 2) + (a if (rr - 3) % 2 == 0 else 2)
     deepest = -math.inf
     for i in range(X.shape[0]):
         for j in range(3):
@@ -403,12 +401,11 @@ def _linearize(x, observed, X, w, f, x0, y0, N, g, l):
             l[2 * i + a] = la
             p = w[i, a]
             for r in range(12):
-                g[r] += p * A[r] * la
-            for rr in range(9):  # the nine non-zero elements of the row
-                r = nonzero[a, rr]
                 par = p * A[r]
-                for cc in range(rr, 9):
-                    N[r, nonzero[a, cc]] += par * A[nonzero[a, cc]]
+                g[r] += par * la
+                if r < 3 or (r - 3) % 3 != 1 - a:  # d/dR[j, 1 - a] = 0: three of the rows are zero
+                    for c in range(r, 12):
+                        N[r, c] += par * A[c]
     for r in range(12):
         for c in range(r):
             N[r, c] = N[c, r]
