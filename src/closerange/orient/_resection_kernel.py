@@ -18,15 +18,21 @@ six points, no start in front, singular equations, a point behind the
 camera in the result) is marked and left to the array path, which decides
 and explains.
 
-Cached on disk (``cache=True``): a new process loads it (about half a second
-with numba's import). Written for a short first compilation (some 5 s
-instead of 40-90 s): scalar loops over preallocated arrays, ``math`` for
-scalars, every helper compiled once for one signature (C-contiguous float64
-arrays only) and none inlined. Numba's time goes into typing and lowering
-its implementations of numpy functions (each array expression, ``np.full``,
-``np.sum``, ``@``, slice assignment is a function of its own) and into copying
-the intermediate representation of inlined helpers, not into LLVM's
-optimisation of the loops.
+The problem's checks come first: identical object points, and the shape of
+the points (their scatter matrix by Jacobi rotations, as
+:func:`closerange._util.checks.spread` gives it; collinear or nearly
+collinear sets, where the scatter cannot resolve it, are left to the array
+path).
+
+Cached on disk (``cache=True``): a new process loads it (about 0.7 s with
+numba's import). Written for a short first compilation (about 20 s on this
+project's 2-core machine instead of 40-90 s): scalar loops over preallocated
+arrays, ``math`` for scalars, a shallow call tree (numba optimises and
+generates each compiled function again with everything it calls), no
+helper inlined (numba copies the inlined code's IR), and every helper
+compiled for one signature only (C-contiguous float64 arrays, no integer or
+boolean constant as an argument: each compiles a specialisation of its
+own). The inner loops run along rows (the back substitution too).
 """
 from __future__ import annotations
 
@@ -107,10 +113,11 @@ def _orthonormalize(M, X):
                     X[i, j] = _NAN
             return
         gamma = det ** (-1.0 / 3.0)
+        inverse = 1.0 / det
         for i in range(3):  # Y = X^-T = cofactors / det
             for j in range(3):
                 i1, i2, j1, j2 = (i + 1) % 3, (i + 2) % 3, (j + 1) % 3, (j + 2) % 3
-                Y[i, j] = (X[i1, j1] * X[i2, j2] - X[i1, j2] * X[i2, j1]) / det
+                Y[i, j] = (X[i1, j1] * X[i2, j2] - X[i1, j2] * X[i2, j1]) * inverse
         change = 0.0
         for i in range(3):
             for j in range(3):
@@ -150,7 +157,7 @@ def _cholesky(G, shift, L):
             t = G[i, j]
             for k in range(j):
                 t -= L[i, k] * L[j, k]
-            L[i, j] = t / L[j, j]
+            L[i, j] = t * (1.0 / L[j, j])
     return True
 
 
@@ -175,11 +182,12 @@ def _inverse_iteration(G, shift, v, tolerance, steps):
             for k in range(i):
                 s -= L[i, k] * y[k]
             y[i] = s * inverse[i]
-        for i in range(n - 1, -1, -1):
-            s = y[i]
-            for k in range(i + 1, n):
-                s -= L[k, i] * w[k]
-            w[i] = s * inverse[i]
+        for k in range(n):
+            w[k] = y[k]
+        for k in range(n - 1, -1, -1):  # L^T w = y column by column: the inner loop along the rows of L
+            w[k] *= inverse[k]
+            for i in range(k):
+                w[i] -= L[k, i] * w[k]
         dot = 0.0
         for i in range(n):
             dot += w[i] * v[i]
@@ -389,14 +397,15 @@ def _linearize(x, observed, X, w, f, x0, y0, N, g, l):
             u[k] = D[0] * x[3 + k] + D[1] * x[6 + k] + D[2] * x[9 + k]  # u = R^T D
         zbar = u[2]
         deepest = max(deepest, zbar)
+        iz = 1.0 / zbar  # products instead of divisions
         for a in range(2):
-            reduced = u[a] * (-f / zbar)
+            reduced = u[a] * (-f * iz)
             # coef = f e_a + reduced e_2; d/d centre_j = sum_k coef_k R[j, k] / zbar; d/d R[j, k] = -D_j coef_k / zbar
             for j in range(3):
-                A[j] = (f / zbar) * x[3 + 3 * j + a] + (reduced / zbar) * x[3 + 3 * j + 2]
-                A[3 + 3 * j + a] = (D[j] / -zbar) * f
+                A[j] = (f * iz) * x[3 + 3 * j + a] + (reduced * iz) * x[3 + 3 * j + 2]
+                A[3 + 3 * j + a] = -(D[j] * iz) * f
                 A[3 + 3 * j + 1 - a] = 0.0
-                A[3 + 3 * j + 2] = (D[j] / -zbar) * reduced
+                A[3 + 3 * j + 2] = -(D[j] * iz) * reduced
             la = observed[i, a] - (reduced + (x0 if a == 0 else y0))
             l[2 * i + a] = la
             p = w[i, a]
