@@ -163,8 +163,16 @@ def resection_table(count, seed, repeats):
         methods.append(("PoseLib estimate_absolute_pose, per problem", lambda: _stack(
             [poselib.estimate_absolute_pose(a, b, cam, ransac, {}) for a, b in zip(xy_cv, XYZ)],
             lambda r: pose_from_cv(r[0].R, r[0].t))))
-    return _table(f"space resection: {count} noise-free problems, 25 points, R uniform over SO(3)", count, methods,
-                  repeats, error, "OpenCV solvePnP SQPNP, per problem")
+    times = _table(f"space resection: {count} noise-free problems, 25 points, R uniform over SO(3)", count, methods,
+                   repeats, error, "OpenCV solvePnP SQPNP, per problem")
+    bare, _, _ = _timed(lambda: [cv2.solvePnP(b, a, K, None, flags=cv2.SOLVEPNP_SQPNP) for a, b in zip(xy_cv, XYZ)],
+                        repeats)
+    bare = np.array(bare) * 1e6 / count
+    batched_time = times["closerange.resection, batched (auto: numba)"]
+    print(f"  the SQPNP call alone (its rvec, tvec not converted to R and centre): {bare.min():.1f} - {bare.max():.1f} "
+          f"us/problem; batched (auto: numba) / it: {np.median(batched_time) / np.median(bare):.2f} (medians), "
+          f"{batched_time.min() / bare.min():.2f} (minima)")
+    return times
 
 
 def relative_table(count, seed, repeats):

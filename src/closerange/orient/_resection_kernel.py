@@ -637,7 +637,8 @@ def _select(observed, X, w, camera, settings, starts, misfit, front, vk, Qk, xk,
     chosen, key_front, key_rank, key_score = -1, 2, 2, math.inf
     vtpv_kept, iterations_kept, converged_kept, last_kept = _NAN, 0, False, _NAN
     for k in range(2):
-        if not (misfit[k] < math.inf and (misfit[k] <= prune * best_all or (front[k] and misfit[k] <= prune * best_front))):
+        kept = misfit[k] <= prune * best_all or (front[k] and misfit[k] <= prune * best_front)
+        if not (misfit[k] < math.inf and kept):
             continue
         for i in range(12):
             xk[i] = starts[k, i]
