@@ -12,9 +12,8 @@ what a user pays. On the noise-free problem sets of benchmarks/_problems.py
 * space resection, 25 points, R uniform over SO(3): (a) one
   ``closerange.resection`` call per problem (the array path, the numba
   kernel with ``Options(kernel="numba")``, and the default options, which
-  take the kernel once it has run in the process, as it has here), (b) one
-  batched call (the array path, and ``"auto"``, which takes the kernel for
-  50 problems or more), (c) OpenCV
+  take the kernel wherever numba is installed), (b) one batched call (the
+  array path, and the default ``"auto"``: the kernel), (c) OpenCV
   ``solvePnP(SOLVEPNP_SQPNP)`` per problem, (d) PoseLib
   ``estimate_absolute_pose`` per problem (P3P RANSAC with local optimisation and
   refinement: PoseLib has no all-points closed form for the calibrated pose),

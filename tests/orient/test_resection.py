@@ -150,19 +150,22 @@ def test_noise_free_house_image_1():
     assert eo.adjustment.redundancy == 50 - 12 + 6
 
 
-def test_1000_random_problems_any_rotation_in_one_batch():
+@pytest.mark.parametrize("kernel", ["numpy", "auto"])
+def test_1000_random_problems_any_rotation_in_one_batch(kernel):
     """Uniform SO(3), 25 points; half over a wide field (50 deg half angle), half over a normal one
-    (20 deg); volumes, planes, oblique planes and nearly planar sets; one call, then spot checks."""
+    (20 deg); volumes, planes, oblique planes and nearly planar sets; one call, then spot checks; on the array
+    path and the default (the kernel where numba is installed)."""
+    options = lsq.Options(kernel=kernel)
     kinds = [("volume", 200), ("planar", 100), ("oblique", 100), ("nearly planar", 100)]
     problems = [random_problems(seed, 25, fov, kinds) for seed, fov in ((10, 50), (11, 20))]
     xy, XYZ, R, centers = (np.concatenate(a) for a in zip(*problems))
-    eo = resection(xy, XYZ, CAMERA)
+    eo = resection(xy, XYZ, CAMERA, options=options)
     assert eo.R.shape == (1000, 3, 3) and eo.residuals.shape == (1000, 25, 2) and eo.converged.all()
     assert_truth(eo, R, centers, XYZ, 1e-8)
     starts = dict(zip(*np.unique(eo.start, return_counts=True)))
     assert starts.get("dlt", 0) >= 400 and starts.get("homography", 0) >= 300  # both starts are exercised
     for i in range(0, 1000, 97):
-        one = resection(xy[i], XYZ[i], CAMERA)
+        one = resection(xy[i], XYZ[i], CAMERA, options=options)
         assert_truth(one, R[i], centers[i], XYZ[i], 1e-8)
         assert rotation_error(one.R, eo.R[i]) < 1e-12
         assert np.linalg.norm(one.center - eo.center[i]) < 1e-12 * object_size(XYZ[i])
@@ -247,14 +250,15 @@ def test_plane_plus_one_point_falls_back_to_p3p():
     assert np.linalg.norm(eo.center - center) < 1e-11
 
 
+@pytest.mark.parametrize("kernel", ["numpy", "auto"])
 @pytest.mark.parametrize("n, half_fov", [(25, 6), (8, 15), (5, 30)])
-def test_noisy_problems_reach_the_minimum_next_to_the_truth(n, half_fov):
+def test_noisy_problems_reach_the_minimum_next_to_the_truth(n, half_fov, kernel):
     """With noise the kept solution is as good (v^T P v) as the refinement started at the truth,
     in narrow fields too, where planar targets have a second local minimum."""
     kinds = [("volume", 100), ("oblique", 100), ("planar", 50), ("nearly planar", 50)]
     xy, XYZ, R, centers = random_problems(40 + n, n, half_fov, kinds)
     xy = xy + np.random.default_rng(40 + n).normal(0, 0.002, xy.shape)
-    eo = resection(xy, XYZ, CAMERA)
+    eo = resection(xy, XYZ, CAMERA, options=lsq.Options(kernel=kernel))
     truth_started = lsq.adjust(ResectionModel(CAMERA, xy, XYZ), np.concatenate([centers, R.reshape(-1, 9)], -1))
     assert (eo.adjustment.vtpv <= truth_started.vtpv * (1 + 1e-9)).all()
 
@@ -457,8 +461,8 @@ def _noisy_mix(seed, n=12):
 @pytest.mark.skipif(not NUMBA, reason="numba not installed")
 @pytest.mark.parametrize("weighted", [False, True])
 def test_compiled_kernel_gives_the_numbers_of_the_array_path(weighted):
-    """To 1e-10 (the pose relative, residuals relative to f, sigma0 and cofactors relative), so that a default
-    call, which takes the kernel once it has run in the process, does not depend on what ran before it."""
+    """To 1e-10 (the pose relative, residuals relative to f, sigma0 and cofactors relative): the default takes
+    the kernel where numba is installed, the array path where it is not."""
     xy, XYZ, R, centers = _noisy_mix(5)
     sigma = np.random.default_rng(6).uniform(1e-3, 3e-3, xy.shape) if weighted else None
     compiled = resection(xy, XYZ, CAMERA, sigma, lsq.Options(kernel="numba"))
@@ -474,7 +478,7 @@ def test_compiled_kernel_gives_the_numbers_of_the_array_path(weighted):
             assert np.abs(x - y).max() <= 1e-10 * np.abs(y).max(), name
 
     assert_same(compiled, array)
-    for i in (0, 13, 20):  # single calls on the default options, after the kernel ran
+    for i in (0, 13, 20):  # single calls on the default options
         one = resection(xy[i], XYZ[i], CAMERA, None if sigma is None else sigma[i])
         assert_same(one, resection(xy[i], XYZ[i], CAMERA, None if sigma is None else sigma[i],
                                    lsq.Options(kernel="numpy")))

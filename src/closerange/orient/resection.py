@@ -276,11 +276,10 @@ def resection(xy, XYZ, camera, sigma=None, options=None):
         or coordinate. None: unit weights, ``sigma0`` in mm.
     options : closerange.lsq.Options, optional
         Iteration control for the engine, and ``kernel``: the compiled twin of
-        this function's array code (numba; ``"auto"`` takes it for batches of
-        50 problems or more and, once it has run in the process, for every
-        call; ``"numba"`` for any call), the same numbers to about 1e-12
-        (the start or the iteration count may differ where two starts reach
-        the same minimum).
+        this function's array code (numba; ``"auto"`` takes it wherever numba
+        is installed, ``"numpy"`` never), the same numbers to about 1e-12 (the
+        start or the iteration count may differ where two starts reach the
+        same minimum). The first call of a process loads it (0.5-0.7 s).
 
     Returns
     -------
@@ -364,7 +363,7 @@ def _compiled(image_points, object_points, weights, camera, options):
     (m, ...) of the kept candidates, their start slots (m,), the alternatives (empty lists)). The kernel checks
     the object points itself (identical, collinear) and leaves such problems to the array path, which explains."""
     m, n = image_points.shape[:2]
-    if n < 6 or not _kernels.wanted(options.kernel, m):
+    if n < 6 or not _kernels.wanted(options.kernel):
         return np.zeros(m, dtype=bool), None, None, None
     w = np.ones(image_points.shape) if weights is None else weights
     cameras = np.empty((m, 3))  # (f, x0, y0) of each problem
