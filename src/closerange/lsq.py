@@ -55,12 +55,10 @@ class Options:
     kernel : {"auto", "numpy", "numba"}
         Where a step has a compiled twin of its array code (space resection,
         :mod:`closerange.orient._kernels`): ``"numba"`` uses it (numba must be
-        installed), ``"numpy"`` never; ``"auto"`` uses it when numba is
-        installed for batches of at least 50 problems (loading the cached
-        kernel costs a new process about half a second, compiling it the
-        first time some 40 s). Both give the same numbers to rounding.
-        Many single calls in one process (an incremental orientation) run
-        several times faster with ``"numba"``.
+        installed), ``"numpy"`` never; ``"auto"`` uses it wherever numba is
+        installed (loading the cached kernel costs a new process 0.5-0.7 s,
+        compiling it the first time 14-21 s). Both give the same numbers to
+        about 1e-12; a single call is some ten times faster on the kernel.
     """
 
     max_iterations: int = 30

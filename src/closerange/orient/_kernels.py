@@ -2,7 +2,7 @@
 
 The kernels live in modules of their own (:mod:`._resection_kernel`),
 imported on first use: importing numba and loading a cached kernel costs a
-new process about 0.5-0.7 s, once (compiling it, the first time, some 16-21
+new process about 0.5-0.7 s, once (compiling it, the first time, some 14-21
 s). :func:`wanted` decides by ``lsq.Options.kernel``: ``"auto"`` runs the
 kernel wherever numba is installed, as the bundle's kernel does, so that the
 same call gives the same numbers in every process of an installation (a

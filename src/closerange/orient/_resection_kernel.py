@@ -25,8 +25,8 @@ collinear sets, where the scatter cannot resolve it, are left to the array
 path).
 
 Cached on disk (``cache=True``): a new process loads it (about 0.7 s with
-numba's import). Written for a short first compilation (about 20 s on this
-project's 2-core machine instead of 40-90 s): scalar loops over preallocated
+numba's import). Written for a short first compilation (14-21 s on this
+project's shared 2-core machine instead of 40-90 s): scalar loops over preallocated
 arrays, ``math`` for scalars, a shallow call tree (numba optimises and
 generates each compiled function again with everything it calls), no
 helper inlined (numba copies the inlined code's IR), and every helper
