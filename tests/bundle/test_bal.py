@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from helpers import assert_jacobian
 
-from closerange import absolute_orientation
+from closerange import absolute_orientation, lsq
 from closerange.bundle import solve_bal
 from closerange.bundle.bal import BAL_OPTIONS, SnavelyModel
 from closerange.exceptions import InputError
@@ -85,6 +85,7 @@ def test_costs_follow_ceres_convention_and_the_report_is_serialisable():
     expected = floor * (1 - unknowns / (2 * start.observations))
     assert 0.8 * expected < result.final_cost < floor
     assert result.converged and "|dF| / F" in result.termination
+    assert result.termination_type is lsq.Termination.CONVERGED
     assert (result.cameras, result.points, result.observations) == (8, 300, start.observations)
     s = json.loads(json.dumps(result.statistics()))
     assert s["final_cost"] == result.final_cost and len(s["cost_history"]) == s["iterations"] + 1

@@ -156,6 +156,8 @@ class BALResult:
     cameras, points, observations : int
     converged : bool
     termination : str
+        Why the solve stopped, in words; :attr:`termination_type` is the same as a
+        :class:`closerange.lsq.Termination`.
     solution : closerange.io.bal.BALProblem
         The problem at the solution (rotation vectors, t, f, k1, k2; points).
     threads : int
@@ -175,6 +177,11 @@ class BALResult:
     solution: object
     threads: int
     adjustment: BundleResult = field(repr=False)
+
+    @property
+    def termination_type(self):
+        """Why the solve stopped: the adjustment's :class:`closerange.lsq.Termination`."""
+        return self.adjustment.termination_type
 
     def statistics(self):
         """JSON-serialisable figures (the CLI's ``--json``)."""
