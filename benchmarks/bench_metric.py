@@ -42,8 +42,11 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import closerange.bundle.metric as metric_module  # noqa: E402
 import closerange.pipeline.project as pipeline_project  # noqa: E402
+from bench_phases import ORDER, Clock, instrumented  # noqa: E402
 from closerange import absolute_orientation  # noqa: E402
 from closerange.bundle.metric import CAMERA_PARAMETERS, MetricModel, camera_vector, metric_bundle  # noqa: E402
 from closerange.io.project import load_project  # noqa: E402
@@ -51,7 +54,8 @@ from closerange.pipeline import adjust_project  # noqa: E402
 from closerange.simulate.network import ring_network  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
-BINARY = HERE / "ceres_metric" / "build" / "ceres_metric"
+BUILD = HERE / "ceres_metric" / "build"
+BINARY = BUILD / "ceres_metric"
 _TAG = "CERES_METRIC_RESULT "
 
 
@@ -133,10 +137,10 @@ def read_solution(path, c, m):
     return cameras, images[:, 3:].reshape(m, 3, 3), images[:, :3], points
 
 
-def run_ceres(path, linear_solver, function_tolerance, solution=None):
-    if not BINARY.exists():
-        raise SystemExit(f"{BINARY} is not built: see benchmarks/ceres_metric/README.md")
-    command = [str(BINARY), str(path), "--linear-solver", linear_solver, "--threads", "1",
+def run_ceres(path, linear_solver, function_tolerance, solution=None, binary=BINARY):
+    if not binary.exists():
+        raise SystemExit(f"{binary} is not built: see benchmarks/ceres_metric/README.md")
+    command = [str(binary), str(path), "--linear-solver", linear_solver, "--threads", "1",
                "--max-iterations", "100", "--function-tolerance", repr(function_tolerance)]
     if solution is not None:
         command += ["--solution", str(solution)]
@@ -152,10 +156,23 @@ def run_ceres(path, linear_solver, function_tolerance, solution=None):
 
 
 def run_closerange(problem):
+    """One solve, its phases timed as bench_phases.py times the BAL solve's (the model's residuals with
+    Jacobians count as "Jacobian", without as "cost"; metric_bundle's own work as "setup"): (result, wall
+    time of the call, {phase: own time})."""
     options = dataclasses.replace(problem.options, threads=1, covariance=False)
-    start = time.perf_counter()
-    result = metric_bundle(problem.network, problem.R, problem.centers, problem.points, options)
-    return result, time.perf_counter() - start
+    clock = Clock()
+    undo = instrumented(clock)
+    residuals, bundle = MetricModel.residuals, metric_module.metric_bundle
+    MetricModel.residuals = clock.wrap(residuals, lambda args, kwargs: "Jacobian" if kwargs.get(
+        "jacobians", args[3] if len(args) > 3 else True) else "cost")
+    try:
+        start = time.perf_counter()
+        result = clock.wrap(bundle, "setup")(problem.network, problem.R, problem.centers, problem.points, options)
+        wall = time.perf_counter() - start
+    finally:
+        MetricModel.residuals = residuals
+        undo()
+    return result, wall, dict(clock.own)
 
 
 def roma_project(root):
@@ -174,9 +191,9 @@ PROBLEMS = {"roma": roma_project, "ring": ring_project}
 
 
 def compare(name, problem, adjusted, args, folder):
+    """Both solvers on ``problem`` from the same start; prints the comparison (module docstring)."""
     image, point, xy, sigma, cameras, free = problem.arrays()
-    m, n, c = len(problem.R), len(problem.points), len(cameras)
-    print(f"\n== {name}: {m} images, {n} points, {len(point)} observations, free "
+    print(f"\n== {name}: {len(problem.R)} images, {len(problem.points)} points, {len(point)} observations, free "
           f"{', '.join(CAMERA_PARAMETERS[i] for i in np.flatnonzero(free.any(axis=0)))}; datum "
           f"{problem.network.datum.value}; load {os.getloadavg()[0]:.2f}")
     bundle = adjusted.bundle
@@ -187,36 +204,52 @@ def compare(name, problem, adjusted, args, folder):
     initial = problem.cost(cameras, problem.R, problem.centers, problem.points) / 2
     ours = [run_closerange(problem) for _ in range(args.repeat)]
     result = ours[-1][0]
+    times = [float(r.adjustment.time_s) for r, _, _ in ours]
+    walls = [w for _, w, _ in ours]
+    print(f"   closerange: initial {initial:.12g}, final {float(result.adjustment.vtpv) / 2:.12g}, "
+          f"{int(result.iterations)} iterations, solver {min(times):.2f}-{max(times):.2f} s, call "
+          f"{min(walls):.2f}-{max(walls):.2f} s; {result.termination}")
+    phases = {phase: min(own.get(phase, 0.0) for _, _, own in ours) for phase in ORDER}
+    print("      closerange's phases (minima over the runs, own times): " + ", ".join(
+        f"{phase} {phases[phase]:.3f}" for phase in ORDER if phases[phase] > 0) + " s")
+    first = None
+    for binary in args.binaries:
+        for solver in args.solvers:
+            for tol in args.function_tolerance:
+                solution = ceres_runs(problem, path, Path(folder) / f"{name}-{binary}-{solver}-{tol}.txt", binary,
+                                      solver, tol, args.repeat, initial, result, min(times), min(walls))
+                if first is None and tol == min(args.function_tolerance):
+                    first = (f"{binary} {solver} ftol {tol:g}", solution)
+    invariants(problem, result, *first)
+
+
+def ceres_runs(problem, path, out, binary, solver, tol, repeat, initial, result, ours, call):
+    """``repeat`` runs of one Ceres setting, printed against closerange's; Ceres' solution."""
     final = float(result.adjustment.vtpv) / 2
-    times = [float(r.adjustment.time_s) for r, _ in ours]
-    walls = [w for _, w in ours]
-    print(f"   closerange: initial {initial:.12g}, final {final:.12g}, {int(result.iterations)} iterations, "
-          f"solver {min(times):.2f}-{max(times):.2f} s, call {min(walls):.2f}-{max(walls):.2f} s; "
-          f"{result.termination}")
-    best = {}
-    for solver in args.solvers:
-        for tol in args.function_tolerance:
-            out = Path(folder) / f"{name}-{solver}-{tol}.txt"
-            runs = [run_ceres(path, solver, tol, solution=out) for _ in range(args.repeat)]
-            r = runs[-1]
-            ceres_cameras, R, C, X = read_solution(out, c, m)
-            at_ceres = problem.cost(ceres_cameras, R, C, X) / 2
-            t = [x["time_s"] for x in runs]
-            print(f"   Ceres {solver} ftol {tol:g}: initial {r['initial_cost']:.12g} (rel. {r['initial_cost'] / initial - 1:+.1e}),"
-                  f" final {r['final_cost']:.12g} (rel. to closerange {r['final_cost'] / final - 1:+.2e}; closerange's "
-                  f"cost there rel. {at_ceres / r['final_cost'] - 1:+.1e}), {r['iterations']} iterations "
-                  f"({r['successful_steps']} successful), Solve {min(t):.2f}-{max(t):.2f} s, process "
-                  f"{min(x['process_s'] for x in runs):.2f} s; {r['termination']}: {r['message']}")
-            fastest = min(runs, key=lambda x: x["time_s"])
-            print(f"      Ceres' breakdown (fastest run): preprocessor {fastest['preprocessor_time_s']:.3f}, residuals "
-                  f"{fastest['residual_evaluation_time_s']:.3f}, Jacobians {fastest['jacobian_evaluation_time_s']:.3f}, "
-                  f"linear solver {fastest['linear_solver_time_s']:.3f}, minimizer {fastest['minimizer_time_s']:.3f}, "
-                  f"total {fastest['ceres_time_s']:.3f} s; Schur structure {fastest['schur_structure']}")
-            print(f"      ratio closerange / Ceres (minima): solver {min(times) / min(t):.2f}, call "
-                  f"{min(walls) / min(t):.2f}")
-            best[(solver, tol)] = (ceres_cameras, X)
-    ceres_cameras, X = best[(args.solvers[0], min(args.function_tolerance))]
-    print("   interior orientation (closerange | Ceres " + args.solvers[0] + f" ftol {min(args.function_tolerance):g}):")
+    runs = [run_ceres(path, solver, tol, solution=out, binary=BUILD / binary) for _ in range(repeat)]
+    r = runs[-1]
+    solution = read_solution(out, len(problem.network.cameras), len(problem.R))
+    at_ceres = problem.cost(*solution) / 2
+    t = [x["time_s"] for x in runs]
+    print(f"   {binary} {solver} ftol {tol:g}: initial {r['initial_cost']:.12g} (rel. "
+          f"{r['initial_cost'] / initial - 1:+.1e}), final {r['final_cost']:.12g} (rel. to closerange "
+          f"{r['final_cost'] / final - 1:+.2e}; closerange's cost there rel. {at_ceres / r['final_cost'] - 1:+.1e}), "
+          f"{r['iterations']} iterations ({r['successful_steps']} successful), Solve {min(t):.2f}-{max(t):.2f} s, "
+          f"process {min(x['process_s'] for x in runs):.2f} s; {r['termination']}: {r['message']}")
+    fastest = min(runs, key=lambda x: x["time_s"])
+    print(f"      Ceres' breakdown (fastest run): preprocessor {fastest['preprocessor_time_s']:.3f}, residuals "
+          f"{fastest['residual_evaluation_time_s']:.3f}, Jacobians {fastest['jacobian_evaluation_time_s']:.3f}, "
+          f"linear solver {fastest['linear_solver_time_s']:.3f}, minimizer {fastest['minimizer_time_s']:.3f}, "
+          f"total {fastest['ceres_time_s']:.3f} s; Schur structure {fastest['schur_structure']}")
+    print(f"      ratio closerange / Ceres (minima): solver {ours / min(t):.2f}, call {call / min(t):.2f}")
+    return solution
+
+
+def invariants(problem, result, label, solution):
+    """The datum-invariant figures side by side: the interior orientation and the shape of the points."""
+    ceres_cameras, _, _, X = solution
+    free = problem.network.free_mask()
+    print(f"   interior orientation (closerange | {label}):")
     for i in np.flatnonzero(free.any(axis=0)):
         ours_value, theirs = float(result.cameras[0, i]), float(ceres_cameras[0, i])
         print(f"      {CAMERA_PARAMETERS[i]:3s} {ours_value: .12g} | {theirs: .12g}  (diff {theirs - ours_value:+.2e})")
@@ -232,9 +265,11 @@ def main():
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--solvers", nargs="+", default=["DENSE_SCHUR", "SPARSE_SCHUR"])
     parser.add_argument("--function-tolerance", type=float, nargs="+", default=[1e-6, 1e-12])
+    parser.add_argument("--binaries", nargs="+", default=[BINARY.name] + (["ceres_metric_native"] if (
+        BUILD / "ceres_metric_native").exists() else []), help="programs in benchmarks/ceres_metric/build")
     parser.add_argument("--keep", type=Path, help="keep the exported problems and solutions here")
     args = parser.parse_args()
-    print(f"one thread everywhere; Ceres {BINARY.name}; each timing the range over {args.repeat} runs")
+    print(f"one thread everywhere; each timing the range over {args.repeat} runs; load {os.getloadavg()}")
     with tempfile.TemporaryDirectory() as tmp:
         folder = args.keep or Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)
