@@ -48,7 +48,7 @@ import closerange.bundle.metric as metric_module  # noqa: E402
 import closerange.pipeline.project as pipeline_project  # noqa: E402
 from bench_phases import ORDER, Clock, instrumented  # noqa: E402
 from closerange import absolute_orientation  # noqa: E402
-from closerange.bundle.metric import CAMERA_PARAMETERS, MetricModel, camera_vector, metric_bundle  # noqa: E402
+from closerange.bundle.metric import CAMERA_PARAMETERS, MetricModel, camera_vector  # noqa: E402
 from closerange.io.project import load_project  # noqa: E402
 from closerange.pipeline import adjust_project  # noqa: E402
 from closerange.simulate.network import ring_network  # noqa: E402
@@ -192,7 +192,7 @@ PROBLEMS = {"roma": roma_project, "ring": ring_project}
 
 def compare(name, problem, adjusted, args, folder):
     """Both solvers on ``problem`` from the same start; prints the comparison (module docstring)."""
-    image, point, xy, sigma, cameras, free = problem.arrays()
+    _, point, _, _, cameras, free = problem.arrays()
     print(f"\n== {name}: {len(problem.R)} images, {len(problem.points)} points, {len(point)} observations, free "
           f"{', '.join(CAMERA_PARAMETERS[i] for i in np.flatnonzero(free.any(axis=0)))}; datum "
           f"{problem.network.datum.value}; load {os.getloadavg()[0]:.2f}")
@@ -206,9 +206,10 @@ def compare(name, problem, adjusted, args, folder):
     result = ours[-1][0]
     times = [float(r.adjustment.time_s) for r, _, _ in ours]
     walls = [w for _, w, _ in ours]
+    accepted = int(np.sum(result.adjustment.history["accepted"]))
     print(f"   closerange: initial {initial:.12g}, final {float(result.adjustment.vtpv) / 2:.12g}, "
-          f"{int(result.iterations)} iterations, solver {min(times):.2f}-{max(times):.2f} s, call "
-          f"{min(walls):.2f}-{max(walls):.2f} s; {result.termination}")
+          f"{int(result.iterations)} iterations ({accepted} accepted), solver {min(times):.2f}-{max(times):.2f} s, "
+          f"call {min(walls):.2f}-{max(walls):.2f} s; {result.termination}")
     phases = {phase: min(own.get(phase, 0.0) for _, _, own in ours) for phase in ORDER}
     print("      closerange's phases (minima over the runs, own times): " + ", ".join(
         f"{phase} {phases[phase]:.3f}" for phase in ORDER if phases[phase] > 0) + " s")
