@@ -208,8 +208,8 @@ def compare(name, problem, adjusted, args, folder):
     walls = [w for _, w, _ in ours]
     accepted = int(np.sum(result.adjustment.history["accepted"]))
     print(f"   closerange: initial {initial:.12g}, final {float(result.adjustment.vtpv) / 2:.12g}, "
-          f"{int(result.iterations)} iterations ({accepted} accepted), solver {min(times):.2f}-{max(times):.2f} s, "
-          f"call {min(walls):.2f}-{max(walls):.2f} s; {result.termination}")
+          f"{int(result.iterations)} iterations ({accepted} accepted), solver {min(times):.3f}-{max(times):.3f} s, "
+          f"call {min(walls):.3f}-{max(walls):.3f} s; {result.termination}")
     phases = {phase: min(own.get(phase, 0.0) for _, _, own in ours) for phase in ORDER}
     print("      closerange's phases (minima over the runs, own times): " + ", ".join(
         f"{phase} {phases[phase]:.3f}" for phase in ORDER if phases[phase] > 0) + " s")
@@ -235,8 +235,8 @@ def ceres_runs(problem, path, out, binary, solver, tol, repeat, initial, result,
     print(f"   {binary} {solver} ftol {tol:g}: initial {r['initial_cost']:.12g} (rel. "
           f"{r['initial_cost'] / initial - 1:+.1e}), final {r['final_cost']:.12g} (rel. to closerange "
           f"{r['final_cost'] / final - 1:+.2e}; closerange's cost there rel. {at_ceres / r['final_cost'] - 1:+.1e}), "
-          f"{r['iterations']} iterations ({r['successful_steps']} successful), Solve {min(t):.2f}-{max(t):.2f} s, "
-          f"process {min(x['process_s'] for x in runs):.2f} s; {r['termination']}: {r['message']}")
+          f"{r['iterations']} iterations ({r['successful_steps']} successful), Solve {min(t):.3f}-{max(t):.3f} s, "
+          f"process {min(x['process_s'] for x in runs):.3f} s; {r['termination']}: {r['message']}")
     fastest = min(runs, key=lambda x: x["time_s"])
     print(f"      Ceres' breakdown (fastest run): preprocessor {fastest['preprocessor_time_s']:.3f}, residuals "
           f"{fastest['residual_evaluation_time_s']:.3f}, Jacobians {fastest['jacobian_evaluation_time_s']:.3f}, "
