@@ -29,7 +29,7 @@ import numpy as np
 
 from closerange.io.bal import BALProblem, cost, read_bal, write_bal
 
-__all__ = ["BINARY", "solve_with_native_ceres"]
+__all__ = ["BINARY", "run_tagged", "solve_with_native_ceres"]
 
 HERE = Path(__file__).resolve().parent
 BINARY = HERE / "ceres_bal" / "build" / "ceres_bal"
@@ -93,14 +93,7 @@ def solve_with_native_ceres(problem_or_path, linear_solver="DENSE_SCHUR", thread
                    "--parameter-tolerance", repr(parameter_tolerance)]
         if return_solution:
             command += ["--solution", str(out)]
-        start = time.perf_counter()
-        run = subprocess.run(command, capture_output=True, text=True)
-        process_s = time.perf_counter() - start
-        lines = [line for line in run.stdout.splitlines() if line.startswith(_TAG)]
-        if not lines:
-            raise RuntimeError(f"ceres_bal failed (exit {run.returncode}): {run.stderr.strip() or run.stdout.strip()}")
-        result = json.loads(lines[-1][len(_TAG):])
-        result["process_s"] = process_s
+        result = run_tagged(command, _TAG)
         if return_solution:
             problem = read_bal(path) if problem is None else problem
             values = np.array(out.read_text().split(), dtype=float)
@@ -108,6 +101,27 @@ def solve_with_native_ceres(problem_or_path, linear_solver="DENSE_SCHUR", thread
             result["solution"] = BALProblem(problem.camera_index, problem.point_index, problem.xy,
                                             values[:c].reshape(-1, 9), values[c:].reshape(-1, 3),
                                             name=problem.name)
+    return result
+
+
+def run_tagged(command, tag):
+    """Run a Ceres program of ``benchmarks/`` (``ceres_bal``, ``ceres_metric``): its result line (the JSON after
+    ``tag``) as a dict, with ``process_s``, the wall time of the whole process.
+
+    Raises
+    ------
+    RuntimeError
+        The program failed or printed no result (its message).
+    """
+    start = time.perf_counter()
+    run = subprocess.run(command, capture_output=True, text=True)
+    process_s = time.perf_counter() - start
+    lines = [line for line in run.stdout.splitlines() if line.startswith(tag)]
+    if not lines:
+        raise RuntimeError(f"{Path(command[0]).name} failed (exit {run.returncode}): "
+                           f"{run.stderr.strip() or run.stdout.strip()}")
+    result = json.loads(lines[-1][len(tag):])
+    result["process_s"] = process_s
     return result
 
 

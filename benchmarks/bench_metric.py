@@ -32,8 +32,6 @@ for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUM
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
-import json  # noqa: E402
-import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -46,6 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import closerange.bundle.metric as metric_module  # noqa: E402
 import closerange.pipeline.project as pipeline_project  # noqa: E402
+from _ceres_native import run_tagged  # noqa: E402
 from bench_phases import ORDER, Clock, instrumented  # noqa: E402
 from closerange import absolute_orientation  # noqa: E402
 from closerange.bundle.metric import CAMERA_PARAMETERS, MetricModel, camera_vector  # noqa: E402
@@ -137,22 +136,15 @@ def read_solution(path, c, m):
     return cameras, images[:, 3:].reshape(m, 3, 3), images[:, :3], points
 
 
-def run_ceres(path, linear_solver, function_tolerance, solution=None, binary=BINARY):
+def run_ceres(path, linear_solver, function_tolerance, max_iterations, solution=None, binary=BINARY):
+    """One run of ``binary`` (one thread) on the exported problem ``path``: its result line as a dict."""
     if not binary.exists():
         raise SystemExit(f"{binary} is not built: see benchmarks/ceres_metric/README.md")
     command = [str(binary), str(path), "--linear-solver", linear_solver, "--threads", "1",
-               "--max-iterations", "100", "--function-tolerance", repr(function_tolerance)]
+               "--max-iterations", str(max_iterations), "--function-tolerance", repr(function_tolerance)]
     if solution is not None:
         command += ["--solution", str(solution)]
-    start = time.perf_counter()
-    run = subprocess.run(command, capture_output=True, text=True)
-    wall = time.perf_counter() - start
-    lines = [line for line in run.stdout.splitlines() if line.startswith(_TAG)]
-    if not lines:
-        raise SystemExit(f"ceres_metric failed (exit {run.returncode}): {run.stderr.strip()}")
-    result = json.loads(lines[-1][len(_TAG):])
-    result["process_s"] = wall
-    return result
+    return run_tagged(command, _TAG)
 
 
 def run_closerange(problem):
@@ -227,7 +219,8 @@ def compare(name, problem, adjusted, args, folder):
 def ceres_runs(problem, path, out, binary, solver, tol, repeat, initial, result, ours, call):
     """``repeat`` runs of one Ceres setting, printed against closerange's; Ceres' solution."""
     final = float(result.adjustment.vtpv) / 2
-    runs = [run_ceres(path, solver, tol, solution=out, binary=BUILD / binary) for _ in range(repeat)]
+    runs = [run_ceres(path, solver, tol, problem.options.max_iterations, solution=out,
+                      binary=BUILD / binary) for _ in range(repeat)]
     r = runs[-1]
     solution = read_solution(out, len(problem.network.cameras), len(problem.R))
     at_ceres = problem.cost(*solution) / 2

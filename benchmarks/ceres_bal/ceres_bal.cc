@@ -24,6 +24,7 @@
 
 #include "ceres/ceres.h"
 #include "ceres/rotation.h"
+#include "../ceres_common.h"
 
 namespace {
 
@@ -72,10 +73,8 @@ struct BALProblem {
   double* point(int j) { return parameters.data() + 9 * num_cameras + 3 * j; }
 };
 
-[[noreturn]] void Fail(const std::string& message) {
-  std::fprintf(stderr, "ceres_bal: %s\n", message.c_str());
-  std::exit(2);
-}
+using bench::Fail;
+using bench::JsonString;
 
 BALProblem ReadBAL(const char* path) {
   FILE* file = std::fopen(path, "r");
@@ -115,28 +114,9 @@ void WriteSolution(const char* path, BALProblem& p) {
   std::fclose(file);
 }
 
-std::string JsonString(const std::string& s) {
-  std::string out = "\"";
-  for (char c : s) {
-    if (c == '"' || c == '\\') {
-      out += '\\';
-      out += c;
-    } else if (static_cast<unsigned char>(c) < 0x20) {
-      out += ' ';
-    } else {
-      out += c;
-    }
-  }
-  return out + "\"";
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
-  if (argc < 2) Fail("usage: ceres_bal PROBLEM.txt [--linear-solver S] [--threads N] ...");
-  const char* input = nullptr;
-  const char* solution = nullptr;
-  std::string linear_solver = "DENSE_SCHUR";
   ceres::Solver::Options options;
   options.minimizer_type = ceres::TRUST_REGION;
   options.trust_region_strategy_type = ceres::LEVENBERG_MARQUARDT;
@@ -147,29 +127,15 @@ int main(int argc, char** argv) {
   options.num_threads = 1;
   options.minimizer_progress_to_stdout = false;
   options.logging_type = ceres::SILENT;
-  for (int i = 1; i < argc; ++i) {
-    const std::string arg = argv[i];
-    auto value = [&]() -> const char* {
-      if (i + 1 >= argc) Fail(arg + " needs a value");
-      return argv[++i];
-    };
-    if (arg == "--linear-solver") linear_solver = value();
-    else if (arg == "--threads") options.num_threads = std::atoi(value());
-    else if (arg == "--max-iterations") options.max_num_iterations = std::atoi(value());
-    else if (arg == "--function-tolerance") options.function_tolerance = std::atof(value());
-    else if (arg == "--gradient-tolerance") options.gradient_tolerance = std::atof(value());
-    else if (arg == "--parameter-tolerance") options.parameter_tolerance = std::atof(value());
-    else if (arg == "--solution") solution = value();
-    else if (arg == "--progress") {
-      options.minimizer_progress_to_stdout = true;
-      options.logging_type = ceres::PER_MINIMIZER_ITERATION;
-    } else if (input == nullptr && arg.rfind("--", 0) != 0) input = argv[i];
-    else Fail("unknown argument " + arg);
-  }
-  if (input == nullptr) Fail("no problem file given");
-  if (!ceres::StringToLinearSolverType(linear_solver, &options.linear_solver_type))
-    Fail("unknown linear solver " + linear_solver);
-  if (options.num_threads < 1) Fail("--threads must be at least 1");
+  const bench::Arguments arguments = bench::ParseArguments(
+      "ceres_bal", argc, argv, options, [&](const std::string& flag, const bench::Value&) {
+        if (flag != "--progress") return false;
+        options.minimizer_progress_to_stdout = true;
+        options.logging_type = ceres::PER_MINIMIZER_ITERATION;
+        return true;
+      });
+  const char* input = arguments.input;
+  const char* solution = arguments.solution;
 
   BALProblem bal = ReadBAL(input);
   ceres::Problem problem;

@@ -33,6 +33,7 @@
 #include "ceres/ceres.h"
 #include "ceres/product_manifold.h"
 #include "ceres/rotation.h"
+#include "../ceres_common.h"
 
 namespace {
 
@@ -84,10 +85,8 @@ struct Problem {
   int gauge_a = 0, gauge_b = 1, gauge_axis = 0;
 };
 
-[[noreturn]] void Fail(const std::string& message) {
-  std::fprintf(stderr, "ceres_metric: %s\n", message.c_str());
-  std::exit(2);
-}
+using bench::Fail;
+using bench::JsonString;
 
 void Expect(FILE* file, const char* word, const char* path) {
   char token[64];
@@ -174,15 +173,6 @@ void Write(const char* path, const Problem& p) {
   std::fclose(file);
 }
 
-std::string JsonString(const std::string& s) {
-  std::string out = "\"";
-  for (char ch : s) {
-    if (ch == '"' || ch == '\\') out += '\\';
-    out += static_cast<unsigned char>(ch) < 0x20 ? ' ' : ch;
-  }
-  return out + "\"";
-}
-
 using ImageManifold = ceres::ProductManifold<ceres::QuaternionManifold, ceres::EuclideanManifold<3>>;
 using GaugeManifold = ceres::ProductManifold<ceres::QuaternionManifold, ceres::SubsetManifold>;
 
@@ -224,10 +214,7 @@ void Build(Problem& p, ceres::Problem& problem, ceres::ParameterBlockOrdering* o
 }  // namespace
 
 int main(int argc, char** argv) {
-  const char* input = nullptr;
-  const char* solution = nullptr;
   bool report = false;
-  std::string linear_solver = "DENSE_SCHUR";
   ceres::Solver::Options options;
   options.minimizer_type = ceres::TRUST_REGION;
   options.trust_region_strategy_type = ceres::LEVENBERG_MARQUARDT;
@@ -238,28 +225,15 @@ int main(int argc, char** argv) {
   options.initial_trust_region_radius = 1e8;  // closerange's first lambda 1e-8
   options.num_threads = 1;
   options.logging_type = ceres::SILENT;
-  for (int i = 1; i < argc; ++i) {
-    const std::string arg = argv[i];
-    auto value = [&]() -> const char* {
-      if (i + 1 >= argc) Fail(arg + " needs a value");
-      return argv[++i];
-    };
-    if (arg == "--linear-solver") linear_solver = value();
-    else if (arg == "--threads") options.num_threads = std::atoi(value());
-    else if (arg == "--max-iterations") options.max_num_iterations = std::atoi(value());
-    else if (arg == "--function-tolerance") options.function_tolerance = std::atof(value());
-    else if (arg == "--gradient-tolerance") options.gradient_tolerance = std::atof(value());
-    else if (arg == "--parameter-tolerance") options.parameter_tolerance = std::atof(value());
-    else if (arg == "--initial-radius") options.initial_trust_region_radius = std::atof(value());
-    else if (arg == "--solution") solution = value();
-    else if (arg == "--report") report = true;
-    else if (input == nullptr && arg.rfind("--", 0) != 0) input = argv[i];
-    else Fail("unknown argument " + arg);
-  }
-  if (input == nullptr) Fail("usage: ceres_metric PROBLEM.txt [--linear-solver S] [--threads N] ...");
-  if (!ceres::StringToLinearSolverType(linear_solver, &options.linear_solver_type))
-    Fail("unknown linear solver " + linear_solver);
-  if (options.num_threads < 1) Fail("--threads must be at least 1");
+  const bench::Arguments arguments = bench::ParseArguments(
+      "ceres_metric", argc, argv, options, [&](const std::string& flag, const bench::Value& value) {
+        if (flag == "--initial-radius") options.initial_trust_region_radius = std::atof(value());
+        else if (flag == "--report") report = true;
+        else return false;
+        return true;
+      });
+  const char* input = arguments.input;
+  const char* solution = arguments.solution;
 
   const auto read_start = std::chrono::steady_clock::now();
   Problem p = Read(input);
