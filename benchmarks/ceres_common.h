@@ -28,6 +28,22 @@ inline std::string JsonString(const std::string& s) {
   return out + "\"";
 }
 
+// Levenberg-Marquardt with Ceres' default tolerances (function 1e-6, gradient 1e-10, parameter 1e-8), one
+// thread, silent.
+inline ceres::Solver::Options LevenbergMarquardt(int max_iterations) {
+  ceres::Solver::Options options;
+  options.minimizer_type = ceres::TRUST_REGION;
+  options.trust_region_strategy_type = ceres::LEVENBERG_MARQUARDT;
+  options.max_num_iterations = max_iterations;
+  options.function_tolerance = 1e-6;
+  options.gradient_tolerance = 1e-10;
+  options.parameter_tolerance = 1e-8;
+  options.num_threads = 1;
+  options.minimizer_progress_to_stdout = false;
+  options.logging_type = ceres::SILENT;
+  return options;
+}
+
 struct Arguments {
   const char* input = nullptr;     // the problem file
   const char* solution = nullptr;  // --solution OUT.txt

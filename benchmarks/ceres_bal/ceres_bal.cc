@@ -117,16 +117,7 @@ void WriteSolution(const char* path, BALProblem& p) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  ceres::Solver::Options options;
-  options.minimizer_type = ceres::TRUST_REGION;
-  options.trust_region_strategy_type = ceres::LEVENBERG_MARQUARDT;
-  options.max_num_iterations = 100;
-  options.function_tolerance = 1e-6;
-  options.gradient_tolerance = 1e-10;
-  options.parameter_tolerance = 1e-8;
-  options.num_threads = 1;
-  options.minimizer_progress_to_stdout = false;
-  options.logging_type = ceres::SILENT;
+  ceres::Solver::Options options = bench::LevenbergMarquardt(100);
   const bench::Arguments arguments = bench::ParseArguments(
       "ceres_bal", argc, argv, options, [&](const std::string& flag, const bench::Value&) {
         if (flag != "--progress") return false;

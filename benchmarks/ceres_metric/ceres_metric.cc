@@ -215,16 +215,8 @@ void Build(Problem& p, ceres::Problem& problem, ceres::ParameterBlockOrdering* o
 
 int main(int argc, char** argv) {
   bool report = false;
-  ceres::Solver::Options options;
-  options.minimizer_type = ceres::TRUST_REGION;
-  options.trust_region_strategy_type = ceres::LEVENBERG_MARQUARDT;
-  options.max_num_iterations = 50;
-  options.function_tolerance = 1e-6;
-  options.gradient_tolerance = 1e-10;
-  options.parameter_tolerance = 1e-8;
+  ceres::Solver::Options options = bench::LevenbergMarquardt(50);
   options.initial_trust_region_radius = 1e8;  // closerange's first lambda 1e-8
-  options.num_threads = 1;
-  options.logging_type = ceres::SILENT;
   const bench::Arguments arguments = bench::ParseArguments(
       "ceres_metric", argc, argv, options, [&](const std::string& flag, const bench::Value& value) {
         if (flag == "--initial-radius") options.initial_trust_region_radius = std::atof(value());
