@@ -369,7 +369,7 @@ def metric_bundle(network, R, centers, points, options=None, progress=None):
     held, fixed_xyz = _distance_ends(network, n, check_ids)
     model = MetricModel(image_camera, free, image_index, flat(used.xy, (len(image_index), 2)), residuals,
                         labels=(network.image_labels, network.camera_labels, network.point_labels),
-                        variant=network.variant_mask(), point=used.point, held=held)
+                        variant=network.variant_mask(), point=used.point, held=held, kernel=options.kernel)
     flat_points = flat(points, (n, 3))
     point_index = np.asarray(used.point)
     if point_index.size and (point_index.min() < 0 or point_index.max() >= n):

@@ -12,6 +12,7 @@ import numpy as np
 from ..camera import Brown, Camera, backward_correction
 from ..exceptions import InputError
 from ..rotation import exp_so3
+from .schur import kept, use_compiled
 
 __all__ = ["CAMERA_PARAMETERS", "EO_NAMES", "RESIDUALS", "MetricModel", "camera_vector", "camera_from_vector",
            "brown_correction", "brown_inverse", "parameter_columns"]
@@ -172,10 +173,15 @@ class MetricModel:
     held : (s,) int, optional
         Points carried among the outer unknowns (after all others, 3 each), with their coordinates as a
         third state array (B, s, 3): the ends of distances (scale bars), whose observations couple them.
+    kernel : {"numpy", "auto", "numba"}
+        ``Options.kernel``: where :func:`closerange.bundle.schur.use_compiled` says so, a single problem's
+        "corrected" residuals by the compiled kernels of :mod:`._metric_kernels` (numba), into arrays the
+        model keeps: the arrays a call returns are overwritten by its next call of the same kind (with or
+        without Jacobians).
     """
 
     def __init__(self, image_camera, free, image, xy, residuals="corrected", labels=(None, None, None),
-                 variant=None, point=None, held=()):
+                 variant=None, point=None, held=(), kernel="numpy"):
         if residuals not in RESIDUALS:
             raise InputError(f"residuals must be one of {RESIDUALS}, got {residuals!r}")
         self.residual_model = residuals
@@ -215,6 +221,10 @@ class MetricModel:
                                                                        else "") for p in self.calibrated)
         where = ("residuals in the image: the projection distorted, compared with the measured point" if
                  residuals == "image" else "residuals of the corrected points, weighted as the measured ones")
+        self.compiled, self.kept = None, {}
+        if residuals == "corrected" and use_compiled(kernel, len(xy)):
+            from . import _metric_kernels
+            self.compiled = _metric_kernels
         self.title = (f"metric bundle, {m} images, {c} camera(s), {calibration} "
                       f"(collinearity, local rotation increments, Brown backward distortion; {where})")
 
@@ -248,6 +258,15 @@ class MetricModel:
 
     def _residuals(self, state, points, jacobians):
         images, io = state[:2]
+        if self.compiled is not None and len(images) == 1:
+            k, c = len(self.image), np.ascontiguousarray
+            args = (c(images[0]), c(io[0]), self.image, c(points[0]), c(self.xy[0]))
+            if not jacobians:
+                return self.compiled.residuals(*args, kept(self.kept, "v", (k, 2)))[None]
+            out = self.compiled.jacobians(*args, self.calibrated, kept(self.kept, "Jv", (k, 2)),
+                                          kept(self.kept, "Jc", (k, 2, 6 + len(self.calibrated))),
+                                          kept(self.kept, "Jp", (k, 2, 3)))
+            return tuple(a[None] for a in out)
         proj, uz, R, D, f = self.project(images, io, points)
         cam = io[:, self.image]
         if self.residual_model == "image":  # the measured point the projection predicts, minus the measured one
