@@ -188,7 +188,7 @@ class MetricModel:
         self.image_camera = np.asarray(image_camera, dtype=np.int64)
         self.variant = np.zeros(np.shape(free), dtype=bool) if variant is None else np.asarray(variant, dtype=bool)
         self.free = np.asarray(free, dtype=bool) & ~self.variant
-        self.image, self.xy = np.asarray(image, dtype=np.int64), xy
+        self.image, self.xy = np.ascontiguousarray(image, dtype=np.int64), xy  # one signature of the kernels
         m, c = len(self.image_camera), len(self.free)
         self.m, self.n_cameras = m, c
         self.camera_column, self.column = parameter_columns(self.image_camera, self.free, self.variant)
