@@ -18,7 +18,7 @@ import numpy as np
 
 from .exceptions import InputError
 
-__all__ = ["Camera", "Brown", "DISTORTION_PARAMETERS", "backward_correction", "collinearity"]
+__all__ = ["Camera", "Brown", "DISTORTION_PARAMETERS", "backward_correction", "brown_terms", "collinearity"]
 
 
 #: Brown's coefficients, in the order of :func:`backward_correction` (and of the bundle's camera vector after
@@ -144,6 +144,24 @@ class Brown(_Parameters):
         return backward_correction(d, coefficients, derivatives)
 
 
+def brown_terms(dx, dy, k1, k2, k3, p1, p2, b1, b2):
+    """The terms of Brown's backward correction of the reduced point ``(dx, dy)`` (mm), elementwise on arrays
+    or scalars: the affine-corrected point ``(ax, ay)``, ``r^2``, ``K = k1 r^2 + k2 r^4 + k3 r^6`` and the
+    corrected point ``(cx, cy)``. The one copy of the formula: :func:`backward_correction` calls it on arrays,
+    the bundle's compiled kernels compile it.
+
+    >>> [round(float(v), 12) for v in brown_terms(10.0, 0.0, 1e-4, 0, 0, 0, 0, 0, 0)]
+    [10.0, 0.0, 100.0, 0.01, 10.1, 0.0]
+    """
+    ax = (1.0 + b1) * dx + b2 * dy
+    ay = dy
+    r2 = ax * ax + ay * ay
+    K = r2 * (k1 + r2 * (k2 + r2 * k3))
+    cx = ax * (1.0 + K) + p1 * (r2 + 2 * ax * ax) + 2 * p2 * ax * ay
+    cy = ay * (1.0 + K) + 2 * p1 * ax * ay + p2 * (r2 + 2 * ay * ay)
+    return ax, ay, r2, K, cx, cy
+
+
 def backward_correction(d, coefficients, derivatives=False):
     """Brown's backward correction of measured reduced coordinates (docs/CONVENTIONS.md), batched.
 
@@ -177,12 +195,7 @@ def backward_correction(d, coefficients, derivatives=False):
     c = np.asarray(coefficients, dtype=float)
     k1, k2, k3, p1, p2, b1, b2 = (c[..., i] for i in range(7))
     dx, dy = d[..., 0], d[..., 1]
-    ax = (1.0 + b1) * dx + b2 * dy
-    ay = dy
-    r2 = ax * ax + ay * ay
-    K = r2 * (k1 + r2 * (k2 + r2 * k3))
-    cx = ax * (1.0 + K) + p1 * (r2 + 2 * ax * ax) + 2 * p2 * ax * ay
-    cy = ay * (1.0 + K) + 2 * p1 * ax * ay + p2 * (r2 + 2 * ay * ay)
+    ax, ay, r2, K, cx, cy = brown_terms(dx, dy, k1, k2, k3, p1, p2, b1, b2)
     corrected = np.stack([cx, cy], -1)
     if not derivatives:
         return corrected

@@ -15,6 +15,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from ..camera import brown_terms
+
 __all__ = ["residuals", "jacobians"]
 
 
@@ -29,18 +31,15 @@ def _observation(img, X):
     return D0, D1, D2, u0, u1, u2
 
 
+_brown_terms = numba.njit(cache=True, inline="always")(brown_terms)
+
+
 @numba.njit(cache=True, inline="always")
 def _corrected(cam, x, y):
     """Brown's backward correction of the measured point ``(x, y)`` with the camera vector ``cam`` (10):
-    the reduced point, ``r^2``, ``K`` and the corrected point (:func:`closerange.camera.backward_correction`)."""
+    the reduced point, ``r^2``, ``K`` and the corrected point (:func:`closerange.camera.brown_terms`)."""
     dx, dy = x - cam[1], y - cam[2]
-    k1, k2, k3, p1, p2, b1, b2 = cam[3], cam[4], cam[5], cam[6], cam[7], cam[8], cam[9]
-    ax = (1.0 + b1) * dx + b2 * dy
-    ay = dy
-    r2 = ax * ax + ay * ay
-    K = r2 * (k1 + r2 * (k2 + r2 * k3))
-    cx = ax * (1.0 + K) + p1 * (r2 + 2 * ax * ax) + 2 * p2 * ax * ay
-    cy = ay * (1.0 + K) + 2 * p1 * ax * ay + p2 * (r2 + 2 * ay * ay)
+    ax, ay, r2, K, cx, cy = _brown_terms(dx, dy, cam[3], cam[4], cam[5], cam[6], cam[7], cam[8], cam[9])
     return dx, dy, ax, ay, r2, K, cx, cy
 
 
