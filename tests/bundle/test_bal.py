@@ -1,5 +1,4 @@
 """Snavely's camera (BAL) in the bundle: Jacobians, Ceres' cost convention, convergence from far starts."""
-import importlib.util
 import json
 
 import numpy as np
@@ -40,7 +39,6 @@ def test_snavely_residuals_are_bals_and_the_jacobians_are_exact():
                                         for i in range(4)]).reshape(8, 12), X[0, o].ravel())
 
 
-@pytest.mark.skipif(importlib.util.find_spec("numba") is None, reason="numba is not installed")
 def test_the_compiled_snavely_residuals_and_jacobians_are_the_numpy_ones():
     start, _ = synthetic.synthetic_problem(6, 80, seed=2)
     problem = bal.BALProblem(start.camera_index, start.point_index, start.xy,

@@ -12,7 +12,6 @@ from closerange.io import bal
 from tests.bundle import metric_network, synthetic_bal
 
 synthetic = synthetic_bal()
-NUMBA = importlib.util.find_spec("numba") is not None
 
 PROBLEM = synthetic.synthetic_problem(10, 300, seed=4, noise_px=0.5)[0]
 
@@ -84,10 +83,6 @@ def test_numba_kernel_gives_the_numbers_of_the_numpy_path(linear_solver):
     problem: the same iterations, costs at every iteration, cameras and points."""
     numpy_run = solve_bal(PROBLEM, options={"kernel": "numpy", "linear_solver": linear_solver})
     assert numpy_run.converged
-    if not NUMBA:
-        with pytest.raises(InputError, match="needs numba installed"):
-            solve_bal(PROBLEM, options={"kernel": "numba"})
-        return
     numba_run = solve_bal(PROBLEM, options={"kernel": "numba", "linear_solver": linear_solver})
     assert numba_run.iterations == numpy_run.iterations
     np.testing.assert_allclose(numba_run.adjustment.history["cost"], numpy_run.adjustment.history["cost"], rtol=1e-12)
@@ -110,12 +105,11 @@ def test_an_undetermined_point_is_named_by_either_path():
     zero = bal.BALProblem(camera, point, np.zeros((len(camera), 2)), cameras, start.points)
     predicted = bal.reprojection_residuals(zero)  # the exact projections
     problem = bal.BALProblem(camera, point, predicted, cameras, start.points + 0.01)  # a start off the optimum
-    for kernel in ("numpy", "numba") if NUMBA else ("numpy",):
+    for kernel in ("numpy", "numba"):
         with pytest.raises(DatumDefectError, match=f"coordinates of point {p} are not determined"):
             solve_bal(problem, options={"method": "gauss-newton", "kernel": kernel})
 
 
-@pytest.mark.skipif(not NUMBA, reason="numba is not installed")
 @pytest.mark.parametrize("case", ["weighted control and self-calibration", "inner-7 and scale bars",
                                   "minimal constraints"])
 def test_the_compiled_kernels_give_the_metric_bundles_of_the_numpy_path(case):
@@ -170,6 +164,19 @@ def test_the_dense_cholesky_solve_against_the_sparse_lu(cameras):
 def test_the_automatic_kernel_choice():
     """kernel='auto': the compiled kernels on a single problem where numba is installed; 'numpy' and batches:
     numpy."""
-    assert schur.use_compiled("auto", 1) == NUMBA
+    assert schur.use_compiled("auto", 1)  # numba is in the test extra
     assert not schur.use_compiled("numpy", 1)
     assert not schur.use_compiled("numba", 2) and not schur.use_compiled("auto", 3)
+
+
+def test_without_numba_the_numpy_path_runs_and_kernel_numba_is_one_sentence(monkeypatch):
+    """numba absent (find_spec finds nothing): 'auto' takes the numpy path with its numbers, 'numba' is refused."""
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "numba" else real(name, *a))
+    assert not schur.use_compiled("auto", 1)
+    with pytest.raises(InputError, match="needs numba installed"):
+        solve_bal(PROBLEM, options={"kernel": "numba"})
+    auto = solve_bal(PROBLEM, options={"kernel": "auto"})
+    monkeypatch.undo()
+    numpy_run = solve_bal(PROBLEM, options={"kernel": "numpy"})
+    assert auto.iterations == numpy_run.iterations and auto.final_cost == numpy_run.final_cost

@@ -1,5 +1,4 @@
 """Space resection (Lu Jue section 2): model, closed-form starts, chain, statistics, bad input."""
-import importlib.util
 
 import cv2
 import numpy as np
@@ -19,7 +18,6 @@ from closerange.orient.resection import (
 from closerange.simulate.house import house
 
 CAMERA = closerange.Camera(20.0, x0=0.1, y0=-0.2)
-NUMBA = importlib.util.find_spec("numba") is not None
 
 
 # --------------------------------------------------------------------------
@@ -458,7 +456,6 @@ def _noisy_mix(seed, n=12):
     return xy + np.random.default_rng(seed + 1).normal(scale=2e-3, size=xy.shape), XYZ, R, centers
 
 
-@pytest.mark.skipif(not NUMBA, reason="numba not installed")
 @pytest.mark.parametrize("weighted", [False, True])
 def test_compiled_kernel_gives_the_numbers_of_the_array_path(weighted):
     """To 1e-10 (the pose relative, residuals relative to f, sigma0 and cofactors relative): the default takes
@@ -495,8 +492,6 @@ def test_kernel_option_is_checked():
 
 @pytest.mark.parametrize("kernel", ["numpy", "numba"])
 def test_a_batch_of_cameras_gives_the_per_problem_results(kernel):
-    if kernel == "numba" and not NUMBA:
-        pytest.skip("numba not installed")
     rng = np.random.default_rng(11)
     count = 8
     f = rng.uniform(10.0, 40.0, count)
@@ -524,8 +519,6 @@ def test_collinear_and_nearly_collinear_object_points_are_told_apart(kernel):
     """A line of points is refused (where the 3 x 3 scatter cannot resolve the second singular value, the SVD of
     the points decides); points 1e-4 of their extent off a line are not, and come back to the truth; identical
     points are named, in every kernel."""
-    if kernel == "numba" and not NUMBA:
-        pytest.skip("numba not installed")
     options = lsq.Options(kernel=kernel)
     xy, XYZ, R, centers = random_problems(32, 9, 30.0, [("volume", 3)])
     direction = np.array([1.0, np.sqrt(2.0), -np.pi])
