@@ -18,7 +18,8 @@ import numpy as np
 
 from .exceptions import InputError
 
-__all__ = ["Camera", "Brown", "DISTORTION_PARAMETERS", "backward_correction", "brown_terms", "collinearity"]
+__all__ = ["Camera", "Brown", "DISTORTION_PARAMETERS", "backward_correction", "brown_partials", "brown_terms",
+           "collinearity"]
 
 
 #: Brown's coefficients, in the order of :func:`backward_correction` (and of the bundle's camera vector after
@@ -162,6 +163,17 @@ def brown_terms(dx, dy, k1, k2, k3, p1, p2, b1, b2):
     return ax, ay, r2, K, cx, cy
 
 
+def brown_partials(ax, ay, r2, K, k1, k2, k3, p1, p2):
+    """``d c / d a`` of Brown's correction at the affine-corrected point ``(ax, ay)`` (with ``r^2`` and ``K`` of
+    :func:`brown_terms`), elementwise: ``(dcx/dax, dcx/day, dcy/day)``; ``dcy/dax = dcx/day``. The one copy:
+    :func:`backward_correction` and the bundle's compiled kernels call it."""
+    Kp2 = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3))  # 2 dK / d r^2
+    cx_ax = 1.0 + K + ax * ax * Kp2 + 6 * p1 * ax + 2 * p2 * ay
+    cx_ay = ax * ay * Kp2 + 2 * p1 * ay + 2 * p2 * ax
+    cy_ay = 1.0 + K + ay * ay * Kp2 + 2 * p1 * ax + 6 * p2 * ay
+    return cx_ax, cx_ay, cy_ay
+
+
 def backward_correction(d, coefficients, derivatives=False):
     """Brown's backward correction of measured reduced coordinates (docs/CONVENTIONS.md), batched.
 
@@ -199,11 +211,8 @@ def backward_correction(d, coefficients, derivatives=False):
     corrected = np.stack([cx, cy], -1)
     if not derivatives:
         return corrected
-    Kp2 = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3))  # 2 dK / d r^2
-    cx_ax = 1.0 + K + ax * ax * Kp2 + 6 * p1 * ax + 2 * p2 * ay
-    cx_ay = ax * ay * Kp2 + 2 * p1 * ay + 2 * p2 * ax
+    cx_ax, cx_ay, cy_ay = brown_partials(ax, ay, r2, K, k1, k2, k3, p1, p2)
     cy_ax = cx_ay
-    cy_ay = 1.0 + K + ay * ay * Kp2 + 2 * p1 * ax + 6 * p2 * ay
     one = 1.0 + b1
     d_measured = np.stack([np.stack([cx_ax * one, cx_ax * b2 + cx_ay], -1),
                            np.stack([cy_ax * one, cy_ax * b2 + cy_ay], -1)], -2)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ..camera import brown_terms
+from ..camera import brown_partials, brown_terms
 
 __all__ = ["residuals", "jacobians"]
 
@@ -32,6 +32,7 @@ def _observation(img, X):
 
 
 _brown_terms = numba.njit(cache=True, inline="always")(brown_terms)
+_brown_partials = numba.njit(cache=True, inline="always")(brown_partials)
 
 
 @numba.njit(cache=True, inline="always")
@@ -82,11 +83,8 @@ def jacobians(images, io, image, X, xy, calibrated, v, Jc, Jp):
             J[3], J[4], J[5] = A1 * D2 - A2 * D1, A2 * D0 - A0 * D2, A0 * D1 - A1 * D0  # G R^T [D]x
             Jp[o, r, 0], Jp[o, r, 1], Jp[o, r, 2] = A0, A1, A2
         k1, k2, k3, p1, p2, b1, b2 = cam[3], cam[4], cam[5], cam[6], cam[7], cam[8], cam[9]
-        Kp2 = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3))
-        cx_ax = 1.0 + K + ax * ax * Kp2 + 6 * p1 * ax + 2 * p2 * ay
-        cx_ay = ax * ay * Kp2 + 2 * p1 * ay + 2 * p2 * ax
+        cx_ax, cx_ay, cy_ay = _brown_partials(ax, ay, r2, K, k1, k2, k3, p1, p2)
         cy_ax = cx_ay
-        cy_ay = 1.0 + K + ay * ay * Kp2 + 2 * p1 * ax + 6 * p2 * ay
         one = 1.0 + b1
         r4 = r2**2
         r6 = r2**3
