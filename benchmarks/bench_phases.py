@@ -64,7 +64,7 @@ sys.path.insert(0, str(HERE))
 
 import numpy as np  # noqa: E402
 
-from closerange.bundle import bal, normal, problem, schur, solver  # noqa: E402
+from closerange.bundle import bal, problem, schur, solver  # noqa: E402
 from closerange.io.bal import read_bal, write_bal  # noqa: E402
 
 DATA = HERE.parent / ".." / "shared" / "data" / "bal"

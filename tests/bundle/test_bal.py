@@ -44,8 +44,8 @@ def test_the_compiled_snavely_residuals_and_jacobians_are_the_numpy_ones():
     problem = bal.BALProblem(start.camera_index, start.point_index, start.xy,
                              start.cameras + [0, 0, 0, 0, 0, 0, 0, 0.05, -0.01], start.points)
     state, X = _state(problem), problem.points[problem.point_index][None]
-    plain, fast = (SnavelyModel(problem.camera_index, problem.xy[None], problem.n_cameras, compiled=c)
-                   for c in (False, True))
+    plain, fast = (SnavelyModel(problem.camera_index, problem.xy[None], problem.n_cameras, kernel=c)
+                   for c in ("numpy", "numba"))
     assert fast.compiled is not None and plain.compiled is None
     np.testing.assert_allclose(fast.residuals(state, X, jacobians=False), plain.residuals(state, X, jacobians=False),
                                rtol=1e-13, atol=1e-10)

@@ -2,8 +2,8 @@
 
 The same expressions as the numpy path of :meth:`closerange.bundle.bal.SnavelyModel.residuals` (whose
 docstring gives the formulas), observation by observation, without the per-observation temporaries (equal to
-rounding, which the tests check). Used where :class:`~closerange.bundle.bal.SnavelyModel` is made with
-``compiled=True`` (:func:`closerange.bundle.bal.solve_bal`: where the solver's kernels are compiled too).
+rounding, which the tests check). Used where :class:`~closerange.bundle.bal.SnavelyModel`'s ``kernel``
+(``Options.kernel``) compiles (:func:`closerange.bundle.schur.use_compiled`), as the solver's kernels.
 The outputs are
 arrays of the caller's, kept from one call to the next (fresh pages cost a page fault each). Cached on disk
 (``cache=True``); importing this module imports numba.

@@ -57,23 +57,23 @@ class SnavelyModel:
         Observed image points (pixels).
     m : int
         The number of cameras.
-    compiled : bool
-        A single problem's residuals by the compiled kernels of :mod:`._bal_kernels` (numba), into arrays the
-        model keeps: the arrays a call returns are overwritten by its next call of the same kind (with or
-        without Jacobians).
+    kernel : {"numpy", "auto", "numba"}
+        ``Options.kernel``: where :func:`closerange.bundle.schur.use_compiled` says so, a single problem's
+        residuals by the compiled kernels of :mod:`._bal_kernels` (numba), into arrays the model keeps: the
+        arrays a call returns are overwritten by its next call of the same kind (with or without Jacobians).
     """
 
     title = "Snavely's camera (BAL): rotation, translation, f, k1, k2 per camera"
     camera_names = NAMES
 
-    def __init__(self, camera, xy, m, compiled=False):
+    def __init__(self, camera, xy, m, kernel="numpy"):
         self.camera, self.xy, self.m = np.asarray(camera, dtype=np.int64), xy, m
         self.columns = 9 * self.camera[:, None] + np.arange(9)
         self.image_of = self.camera
         self.image_columns = 9 * np.arange(m)[:, None] + np.arange(9)
         self.names = tuple(f"{name}[{j}]" for j in range(m) for name in NAMES)
         self.compiled, self.kept = None, {}
-        if compiled:
+        if use_compiled(kernel, len(xy)):
             from . import _bal_kernels
             self.compiled = _bal_kernels
 
@@ -266,7 +266,7 @@ def solve_bal(problem, threads=1, options=None, progress=None):
     start = time.perf_counter()
     m = problem.n_cameras
     xy = problem.xy[None]
-    model = SnavelyModel(problem.camera_index, xy, m, compiled=use_compiled(options.kernel, 1))
+    model = SnavelyModel(problem.camera_index, xy, m, kernel=options.kernel)
     R = exp_so3(problem.cameras[:, :3])[None]
     state = (R, problem.cameras[None, :, 3:6].copy(), problem.cameras[None, :, 6:9].copy())
     observations = Observations(problem.camera_index, problem.point_index, problem.xy)
